@@ -1,0 +1,26 @@
+# `make run` and `make test` are the two commands a fresh machine needs.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+SOURCES := $(shell find hybrid_force_control sim_node config -type f -not -name '*.pyc') setup.py setup.cfg package.xml
+
+.PHONY: run test bench clean
+
+$(STAMP): $(SOURCES)
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check ".[test]" 2>&1 | grep -v "is ignored" || true
+	$(PY) -c "import rclpy, hybrid_force_control"
+	touch $@
+
+run: $(STAMP)
+	$(VENV)/bin/hfc run config/paper_pd.yaml --offline
+	$(VENV)/bin/hfc run config/paper_rbfln_hji.yaml --offline
+
+test: $(STAMP)
+	$(VENV)/bin/pytest -q test
+
+bench: $(STAMP)
+	$(PY) benchmarks/offline_engine.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,136 @@
+"""Scenario files: ROS 2 parameter files (one block per node) read into the core's dataclasses.
+
+The file format is rcl's: each top-level key is a node name (or `/**` for every node) holding
+`ros__parameters:`; nested maps flatten to dotted names. The nodes load the same file with
+`--ros-args --params-file`; this module reads it for the offline engine with the same rules,
+and refuses what a node would refuse or silently ignore: unknown nodes, unknown keys, wrong types.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from hybrid_force_control.arm import ArmParams
+from hybrid_force_control.force import ForceConfig
+from hybrid_force_control.mixer import MixerConfig
+from hybrid_force_control.params import ConfigError, build, field_names
+from hybrid_force_control.position import PositionConfig
+from hybrid_force_control.rbfln import RanParams
+from sim_node.plant import ContactParams, DisturbanceParams, Plant
+from sim_node.simulator import SimParams
+
+# The dataclasses whose fields each node declares as parameters.
+NODE_PARAMS: dict[str, tuple[type, ...]] = {
+    "sim_node": (ArmParams, ContactParams, DisturbanceParams, SimParams),
+    "position_controller": (PositionConfig,),
+    "force_controller": (ForceConfig, ArmParams, RanParams),
+    "torque_mixer": (MixerConfig,),
+    "mcap_recorder": (),
+}
+
+# Parameters every rclpy node declares itself.
+ROS_BUILTIN = frozenset({"use_sim_time"})
+
+
+def node_parameter_names(node: str) -> frozenset[str]:
+    """Every parameter name that `node` declares."""
+    names = set(ROS_BUILTIN)
+    for cls in NODE_PARAMS[node]:
+        names |= field_names(cls)
+    return frozenset(names)
+
+
+def build_node_config(node: str, cls: type, values: Mapping[str, Any]) -> Any:
+    """Build one of node's dataclasses from that node's parameter values."""
+    return build(cls, values, allowed_extra=node_parameter_names(node) - field_names(cls))
+
+
+def _flatten(prefix: str, tree: Mapping[str, Any], out: dict[str, Any]) -> None:
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            _flatten(name + ".", value, out)
+        else:
+            out[name] = value
+
+
+def read_parameter_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """{node: {parameter: value}} as the nodes of this package would receive them from `path`."""
+    path = Path(path)
+    try:
+        tree = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"cannot read {path}: {exc.strerror}") from exc
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path} is not valid YAML: {exc}") from exc
+    if not isinstance(tree, Mapping):
+        raise ConfigError(f"{path}: expected a map of node names to 'ros__parameters'")
+    shared: dict[str, Any] = {}
+    blocks: dict[str, dict[str, Any]] = {}
+    for key, block in tree.items():
+        node = str(key).lstrip("/")
+        if not isinstance(block, Mapping) or set(block) != {"ros__parameters"} or not isinstance(block["ros__parameters"], Mapping):
+            raise ConfigError(f"{path}: '{key}' must hold exactly one map, 'ros__parameters'")
+        flat: dict[str, Any] = {}
+        _flatten("", block["ros__parameters"], flat)
+        if key == "/**":
+            known = set().union(*(node_parameter_names(n) for n in NODE_PARAMS))
+            unknown = sorted(set(flat) - known)
+            if unknown:
+                raise ConfigError(f"{path}: '/**' sets parameter(s) that no node declares: {', '.join(unknown)}")
+            shared.update(flat)
+            continue
+        if node not in NODE_PARAMS:
+            raise ConfigError(f"{path}: unknown node '{key}' (known: {', '.join(NODE_PARAMS)})")
+        unknown = sorted(set(flat) - node_parameter_names(node))
+        if unknown:
+            raise ConfigError(f"{path}: unknown parameter(s) for {node}: {', '.join(unknown)}")
+        blocks[node] = flat
+    params = {}
+    for node in NODE_PARAMS:
+        names = node_parameter_names(node)
+        params[node] = {k: v for k, v in shared.items() if k in names}
+        params[node].update(blocks.get(node, {}))
+    return params
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything one closed-loop run needs, as each node would configure itself."""
+
+    plant: Plant
+    sim: SimParams
+    position: PositionConfig
+    force: ForceConfig
+    force_arm: ArmParams  # the force controller's nominal model
+    ran: RanParams
+    mixer: MixerConfig
+
+
+def scenario_from_parameters(params: Mapping[str, Mapping[str, Any]]) -> Scenario:
+    """A Scenario from {node: {parameter: value}}; missing nodes and keys take their defaults."""
+    def cfg(node: str, cls: type) -> Any:
+        values = {k: v for k, v in params.get(node, {}).items() if k not in ROS_BUILTIN}
+        return build_node_config(node, cls, values)
+
+    return Scenario(
+        plant=Plant(cfg("sim_node", ArmParams), cfg("sim_node", ContactParams), cfg("sim_node", DisturbanceParams)),
+        sim=cfg("sim_node", SimParams),
+        position=cfg("position_controller", PositionConfig),
+        force=cfg("force_controller", ForceConfig),
+        force_arm=cfg("force_controller", ArmParams),
+        ran=cfg("force_controller", RanParams),
+        mixer=cfg("torque_mixer", MixerConfig),
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario parameter file."""
+    try:
+        return scenario_from_parameters(read_parameter_file(path))
+    except ConfigError as exc:
+        msg = str(exc)
+        raise ConfigError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from exc

@@ -1,0 +1,156 @@
+"""Force loop along the wall normal: the paper's RBFLN-HJI law (3.7) and the force-PD baseline.
+
+Reduction to the normal axis. The wall constrains x only, so G_e = k_e is a scalar and the
+force loop of (2.4)-(3.7) lives on n = [1, 0]: m_r = n^T M_r n, c_r = n^T C_r n, g_r = n^T G_r,
+with M_r, C_r, G_r of (2.5) from the controller's nominal model. n^T (dM_r/dt - 2 C_r) n = 0
+because the matrix is skew-symmetric, so the Lyapunov argument (3.10) holds on the axis. The
+coupling to the position-controlled axis (n^T M_r t ddy, n^T C_r t dy) is part of the
+uncertainty omega_r that the network approximates. The command is tau_f = J^T [U, 0].
+
+Sign. With the force on the robot written -J^T f (see sim_node.plant), (2.7) becomes
+
+    (m_r / k_e) dde_f + (c_r / k_e) de_f + e_f + Delta = U + omega_r,
+    Delta = (m_r / k_e) ddf_d + (c_r / k_e) df_d + g_r + f_d,
+
+i.e. +e_f and +f_d where the paper prints -e_f and -f_d. With x1 = e_f, x2 = de_f + alpha e_f
+(2.8), the terms of (3.10)-(3.11) that U must cancel are x2 / k_e ((k_e - 1) x1 + ...), so
+
+    U = -(k_e - 1) x1 + Delta - P_f W_f - X V_f - omega - (1 / (2 gamma^2) + theta) x2 / k_e    (3.7)
+
+with omega = (m_r / k_e) alpha de_f + (c_r / k_e) alpha e_f. The paper's -(G_e + I) x1 is the
+same term under its sign of f; the HJI bound (3.16) and the L2 gain < gamma are unchanged.
+de_f is taken from the paper's own relation dr = G_e^-1 (de_f + df_d): de_f = k_e dx - df_d.
+
+Learning laws for the network (3.6):
+- paper:    dW = -eta W, dV = -lambda V. As printed it has no error term: the weights only
+            decay, and the network's output is whatever RAN puts in when it adds a unit.
+- adaptive: dW = Gamma_w phi s - eta W, dV = Gamma_v [1, X] s - lambda V, s = x2 / k_e.
+            Derivation: write omega_r = phi^T W* + X^T V* + eps_f and W~ = W* - W. Add
+            (1 / (2 Gamma_w)) |W~|^2 + (1 / (2 Gamma_v)) |V~|^2 to (3.9) in place of the paper's
+            (1/2)|W|^2 + (1/2)|V|^2. Under (3.7), dV/dt then contains s (phi^T W~ + X^T V~),
+            which the law's first terms cancel, and (eta / Gamma_w) W~^T W + (lambda /
+            Gamma_v) V~^T V <= -(eta / 2 Gamma_w)|W~|^2 + (eta / 2 Gamma_w)|W*|^2 + (same for V),
+            the sigma-modification terms that keep the weights bounded. The rest of the proof,
+            (3.12)-(3.16) with eps_f as the disturbance, is the paper's, so the L2 gain from
+            eps_f to z = 2 c x1 stays below gamma up to the bounded sigma-modification residual.
+
+Force PD baseline (paper, Section 4: P = 57, D = 1.3) with the same feedforward of f_d:
+    U = f_d - P e_f - D de_f
+
+Contact transition (`contact_transition: guarded`, for the unilateral wall): until the
+measured normal force exceeds contact_threshold, the loop commands U = m_r k_approach
+(v_approach - dx) instead, a bounded-speed approach, and the network neither learns nor grows,
+so nothing winds up before contact.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from hybrid_force_control.arm import ArmParams, cartesian_dynamics, jacobian
+from hybrid_force_control.params import ConfigError, param
+from hybrid_force_control.rbfln import RanParams, Rbfln
+
+
+@dataclass(frozen=True)
+class ForceConfig:
+    """Force-loop law, its gains and its task."""
+
+    joint_names: tuple = param(("joint1", "joint2"), "names of the two joints, base first", read_only=True)
+    controller: str = param("rbfln_hji", "force law: pd (baseline) or rbfln_hji (3.7)", choices=("pd", "rbfln_hji"), read_only=True)
+    learning_law: str = param("paper", "paper: (3.6) as printed; adaptive: error-driven with sigma-modification", choices=("paper", "adaptive"), read_only=True)
+    f_d: float = param(5.0, "desired contact force (paper, Section 4), N", 0.0, 1e4)
+    wall_stiffness: float = param(100.0, "nominal environment stiffness k_e = G_e, N/m", 1.0, 1e7)
+    pd_p: float = param(57.0, "force PD proportional gain P (paper, Section 4)", 0.0, 1e6)
+    pd_d: float = param(1.3, "force PD derivative gain D (paper, Section 4), s", 0.0, 1e6)
+    alpha: float = param(18.1, "alpha in x2 = de_f + alpha e_f (paper, Section 4), 1/s", 1e-9, 1e6)
+    beta: float = param(0.1, "beta of (3.8) (paper, Section 4)", 1e-9, 1e6)
+    theta: float = param(0.1, "theta of (3.7) (paper, Section 4)", 1e-9, 1e6)
+    gamma: float = param(0.05, "L2-gain bound gamma of (3.7) (paper, Section 4)", 1e-6, 1e6)
+    c: float = param(3.0, "c in z = 2 c x1, with alpha - 2 c^2 = beta (3.8) (paper, Section 4)", 0.0, 1e6)
+    eta_w: float = param(0.1, "eta of (3.6), decay of the hidden weights W (paper, Section 4), 1/s", 0.0, 1e6)
+    lambda_v: float = param(0.05, "lambda of (3.6), decay of the direct weights V (paper, Section 4), 1/s", 0.0, 1e6)
+    gain_w: float = param(50.0, "adaptive law only: Gamma_w, learning rate of W", 0.0, 1e9)
+    gain_v: float = param(5.0, "adaptive law only: Gamma_v, learning rate of V", 0.0, 1e9)
+    contact_transition: str = param("none", "none: force law at all times; guarded: bounded-speed approach until contact", choices=("none", "guarded"), read_only=True)
+    contact_threshold: float = param(0.5, "guarded only: normal force that counts as contact, N", 0.0, 1e4)
+    approach_speed: float = param(0.05, "guarded only: approach speed towards the wall, m/s", 0.0, 10.0)
+    approach_gain: float = param(20.0, "guarded only: velocity-loop bandwidth of the approach, 1/s", 0.0, 1e5)
+
+    def __post_init__(self) -> None:
+        if self.controller == "rbfln_hji" and abs(self.alpha - 2.0 * self.c**2 - self.beta) > 1e-9 * max(1.0, self.alpha):
+            raise ConfigError(
+                f"(3.8) needs alpha - 2 c^2 = beta: {self.alpha} - 2*{self.c}^2 = "
+                f"{self.alpha - 2.0 * self.c**2:.6g}, not beta = {self.beta}"
+            )
+
+
+class ForceState(NamedTuple):
+    """Internal signals of one force-loop step, for plots and the state topic."""
+
+    e_f: float  # N
+    de_f: float  # N/s
+    x2: float  # N/s
+    nn_output: float  # N
+    n_units: int
+    in_contact: bool
+    U: float  # N, commanded normal force
+
+
+class ForceController:
+    """The force loop of the module docstring. Holds the network; step() advances it by dt."""
+
+    def __init__(self, config: ForceConfig, arm: ArmParams, ran: RanParams) -> None:
+        self.config = config
+        self.arm = arm
+        self.t_prev: float | None = None  # s; the learning step is the time since the last call
+        self.dr_prev = np.zeros(2)  # m/s, tool velocity at the last call
+        self.U_prev = 0.0  # N, normal force commanded at the last call
+        self.nn_prev = 0.0  # N, network output at the last call
+        self.net = Rbfln(ran)
+        self.robust_gain = 1.0 / (2.0 * config.gamma**2) + config.theta  # (3.7)
+        adaptive = config.learning_law == "adaptive"
+        self.gain_w = config.gain_w if adaptive else 0.0
+        self.gain_v = config.gain_v if adaptive else 0.0
+
+    def step(self, t: float, q: np.ndarray, dq: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, ForceState]:
+        """tau_f : (2,), N m, and the loop's signals, for time t (s), q (2,) rad, dq (2,) rad/s and
+        the measured wrench on the wall f (2,), N."""
+        c = self.config
+        k_e = c.wall_stiffness
+        dt = 0.0 if self.t_prev is None else max(t - self.t_prev, 0.0)
+        self.t_prev = t
+        J = jacobian(self.arm, q)
+        dr = J @ dq
+        dx = float(dr[0])
+        e_f = float(f[0]) - c.f_d  # (2.6); f_d is constant, so df_d = ddf_d = 0
+        de_f = k_e * dx
+        x2 = de_f + c.alpha * e_f  # (2.8)
+        in_contact = c.contact_transition == "none" or float(f[0]) > c.contact_threshold
+        M_r, C_r, G_r = cartesian_dynamics(self.arm, q, dq)
+        m_r, c_r, g_r = float(M_r[0, 0]), float(C_r[0, 0]), float(G_r[0])
+        nn = 0.0
+        if not in_contact:
+            U = m_r * c.approach_gain * (c.approach_speed - dx) + g_r
+        elif c.controller == "pd":
+            U = c.f_d - c.pd_p * e_f - c.pd_d * de_f
+        else:
+            X = np.concatenate((q, dq))
+            phi, X_aug, dist = self.net.features(X)
+            nn = self.net.output(phi, X_aug)
+            delta = g_r + c.f_d  # Delta of (2.7) with constant f_d
+            omega = (m_r / k_e) * c.alpha * de_f + (c_r / k_e) * c.alpha * e_f
+            U = -(k_e - 1.0) * e_f + delta - nn - omega - self.robust_gain * x2 / k_e  # (3.7)
+            self.net.learn(phi, X_aug, x2 / k_e, self.gain_w, self.gain_v, c.eta_w, c.lambda_v, dt)  # (3.6)
+            if dt > 0.0:
+                # The network's error: omega_r over the last period from the normal row of (2.4),
+                # with the tool acceleration by backward difference, minus what it predicted.
+                ddr = (dr - self.dr_prev) / dt
+                omega_r = float(M_r[0] @ ddr + C_r[0] @ dr) + g_r + float(f[0]) - self.U_prev
+                self.net.grow(X, dist, omega_r - self.nn_prev, t)
+            self.net.prune(phi)
+        self.dr_prev, self.U_prev, self.nn_prev = dr, U, nn
+        tau_f = J.T @ np.array([U, 0.0])
+        return tau_f, ForceState(e_f, de_f, x2, nn, self.net.n_units, in_contact, U)

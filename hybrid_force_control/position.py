@@ -1,0 +1,77 @@
+"""Position loop: the paper's joint-space PD (2.2) acting only along the wall (hybrid split).
+
+    tau_p = J^T S_p J^-T (-K_p e_p - K_v de_p),    e_p = q - q_d,  de_p = dq - dq_d    (2.2), (2.3)
+
+with q_d = IK(r_d(t)), dq_d = J(q_d)^-1 dr_d(t) and the desired tool path
+
+    r_d(t) = [x_d, y_d0 + v_y t],   x_d = wall_x + f_d / k_e       (paper: y_d = 0.007 t + 0.5)
+
+Why the split. (2.2) alone is a joint-space spring towards q_d; along the wall normal it
+would fight the force loop, which wants the tool wherever the wall force equals f_d. Two
+things keep them apart, both documented in the README:
+- S_p = diag(0, 1) is the Raibert-Craig selection matrix in Cartesian space: the PD torque is
+  mapped to the Cartesian force it exerts, J^-T tau, its normal (x) component is dropped, and
+  the rest is mapped back with J^T. The normal axis belongs to the force loop alone.
+- x_d is consistent with the force task: it is the position where the nominal wall model
+  gives f_d, so q_d does not pull the arm off the force set point through the coupling of
+  the joint errors.
+With `selection: false` the node applies (2.2) literally, for comparison.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hybrid_force_control.arm import ArmParams, inverse_kinematics, jacobian, solve2
+from hybrid_force_control.params import ConfigError, param
+
+
+@dataclass(frozen=True)
+class PositionConfig:
+    """Gains, desired path and the kinematic model of the position loop."""
+
+    joint_names: tuple = param(("joint1", "joint2"), "names of the two joints, base first", read_only=True)
+    kp: tuple = param((2500.0, 2500.0), "joint stiffness K_p of (2.2) (not in the paper; README 'Position gains'), N m/rad", 0.0, 1e6)
+    kv: tuple = param((150.0, 150.0), "joint damping K_v of (2.2) (not in the paper; README 'Position gains'), N m s/rad", 0.0, 1e5)
+    y_d0: float = param(0.5, "desired y at t = 0 (paper, Section 4), m", -10.0, 10.0)
+    y_d_rate: float = param(0.007, "desired speed along the wall (paper, Section 4), m/s", -10.0, 10.0)
+    f_d: float = param(5.0, "desired contact force (paper, Section 4), N", 0.0, 1e4)
+    wall_x: float = param(1.6, "wall position along x (paper, Section 4), m", 0.0, 10.0, read_only=True)
+    wall_stiffness: float = param(100.0, "nominal environment stiffness k_e used for x_d, N/m", 1.0, 1e7)
+    l1: float = param(1.0, "nominal length of link 1 (Liu 2013), m", 1e-3, 10.0, read_only=True)
+    l2: float = param(0.8, "nominal length of link 2 (Liu 2013), m", 1e-3, 10.0, read_only=True)
+    elbow: str = param("up", "inverse-kinematics branch: up (q2 <= 0) or down", choices=("up", "down"), read_only=True)
+    selection: bool = param(True, "drop the normal-axis part of the PD torque (Raibert-Craig S_p)")
+
+    def __post_init__(self) -> None:
+        if self.wall_x + self.f_d / self.wall_stiffness >= self.l1 + self.l2:
+            raise ConfigError("x_d = wall_x + f_d / wall_stiffness lies outside the arm's reach")
+
+
+class PositionController:
+    """Stateless joint-space PD of (2.2) with the hybrid split described in the module docstring."""
+
+    def __init__(self, config: PositionConfig) -> None:
+        self.config = config
+        self.arm = ArmParams(l1=config.l1, l2=config.l2)
+        self.kp = np.asarray(config.kp)
+        self.kv = np.asarray(config.kv)
+        self.x_d = config.wall_x + config.f_d / config.wall_stiffness
+
+    def desired(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """r_d(t) : (2,), m and dr_d(t) : (2,), m/s."""
+        c = self.config
+        return np.array([self.x_d, c.y_d0 + c.y_d_rate * t]), np.array([0.0, c.y_d_rate])
+
+    def step(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """tau_p : (2,), N m, for time t (s), joint angles q (2,) rad and rates dq (2,) rad/s."""
+        r_d, dr_d = self.desired(t)
+        q_d = inverse_kinematics(self.arm, r_d, self.config.elbow)
+        dq_d = solve2(jacobian(self.arm, q_d), dr_d)
+        tau = -self.kp * (q - q_d) - self.kv * (dq - dq_d)  # (2.2)
+        if not self.config.selection:
+            return tau
+        J = jacobian(self.arm, q)
+        F = solve2(J.T, tau)  # Cartesian force that tau exerts at the tool
+        return J.T @ np.array([0.0, F[1]])

@@ -1,0 +1,28 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>hybrid_force_control</name>
+  <version>0.1.0</version>
+  <description>
+    Hybrid force/position control of a planar two-link manipulator: joint-space PD position
+    loop and an RBFLN-HJI force loop whose network structure a resource allocating network
+    grows, as a ROS 2 node graph with an offline engine, MCAP recording and replay.
+  </description>
+  <maintainer email="dev@hybrid-force-control.org">hybrid_force_control developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,83 @@
+"""The plant simulator's stepping state: time in integer nanoseconds, (q, dq), the applied torque.
+
+The sim node and the offline engine both drive this class, so both produce the same numbers:
+measure() gives the state of step k at t_k = k dt, advance(tau) integrates step k under tau.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hybrid_force_control.arm import inverse_kinematics
+from hybrid_force_control.params import ConfigError, param
+from hybrid_force_control.timebase import ns_to_s
+from sim_node.plant import Plant, measure, step
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """Time base and initial condition of a run."""
+
+    joint_names: tuple = param(("joint1", "joint2"), "names of the two joints, base first", read_only=True)
+    dt: float = param(0.001, "integration and control period, s (convergence check in the README)", 1e-6, 1.0, read_only=True)
+    substeps: int = param(1, "RK4 sub-steps per period, for stiff contact", 1, 1000, read_only=True)
+    duration: float = param(10.0, "length of the run (paper: t in [0, 10]), s", 0.0, 1e6, read_only=True)
+    start_x: float = param(1.5, "initial tool x (paper: r0 = [1.5, 0]), m", -10.0, 10.0, read_only=True)
+    start_y: float = param(0.0, "initial tool y (paper: r0 = [1.5, 0]), m", -10.0, 10.0, read_only=True)
+    elbow: str = param("up", "inverse-kinematics branch of the initial pose: up (q2 <= 0) or down", choices=("up", "down"), read_only=True)
+
+    def __post_init__(self) -> None:
+        if abs(round(self.dt * 1e9) - self.dt * 1e9) > 1e-6:
+            raise ConfigError("dt must be a whole number of nanoseconds")
+
+    @property
+    def dt_ns(self) -> int:
+        return int(round(self.dt * 1e9))
+
+    @property
+    def steps(self) -> int:
+        """Number of control periods in the run."""
+        return int(round(self.duration / self.dt))
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the sim publishes for step k."""
+
+    t_ns: int
+    q: np.ndarray  # (2,) rad
+    dq: np.ndarray  # (2,) rad/s
+    r: np.ndarray  # (2,) m, tool position
+    f: np.ndarray  # (2,) N, force of the tool on the wall
+    tau: np.ndarray  # (2,) N m, torque applied over the previous period
+
+
+class Simulator:
+    """Mutable plant state; starts at rest at the configured tool position."""
+
+    def __init__(self, plant: Plant, sim: SimParams) -> None:
+        self.plant = plant
+        self.sim = sim
+        self.dt_ns = sim.dt_ns
+        self.k = 0
+        self.q = inverse_kinematics(plant.arm, np.array([sim.start_x, sim.start_y]), sim.elbow)
+        self.dq = np.zeros(2)
+        self.tau = np.zeros(2)
+
+    @property
+    def t_ns(self) -> int:
+        return self.k * self.dt_ns
+
+    def measure(self) -> Measurement:
+        r, f = measure(self.plant, self.q, self.dq)
+        return Measurement(self.t_ns, self.q, self.dq, r, f, self.tau)
+
+    def advance(self, tau: np.ndarray) -> None:
+        """Integrate one period under tau (2,), N m, held constant."""
+        if not np.all(np.isfinite(tau)):
+            raise ValueError(f"refusing to integrate a non-finite torque {tau.tolist()}")
+        tau = np.asarray(tau, dtype=float)
+        self.q, self.dq = step(self.plant, self.q, self.dq, tau, ns_to_s(self.t_ns), ns_to_s(self.dt_ns), self.sim.substeps)
+        self.tau = tau
+        self.k += 1
