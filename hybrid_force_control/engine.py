@@ -13,6 +13,7 @@ import numpy as np
 
 from hybrid_force_control.config import Scenario
 from hybrid_force_control.force import ForceController
+from hybrid_force_control.metrics import Signals
 from hybrid_force_control.mixer import mix
 from hybrid_force_control.position import PositionController
 from hybrid_force_control.timebase import ns_to_s
@@ -76,3 +77,13 @@ def run(scenario: Scenario, progress: Callable[[int, int], None] | None = None) 
         if progress is not None:
             progress(k + 1, n)
     return Run(**{k: np.asarray(v) for k, v in cols.items()})
+
+
+def signals(run: Run, scenario: Scenario) -> Signals:
+    """The metrics' view of a run; x_d uses the true wall, where the force really equals f_d."""
+    contact = scenario.plant.contact
+    f_d = scenario.force.f_d
+    return Signals(
+        t=run.t, f=run.f[:, 0], r=run.r, y_d=run.r_d[:, 1], tau=run.tau, n_units=run.n_units,
+        f_d=f_d, x_d=contact.wall_x + f_d / contact.wall_stiffness,
+    )

@@ -1,0 +1,243 @@
+"""Physics invariants of the two-link arm model (hybrid_force_control.arm) and of its integration.
+
+Cross-checks two independent computations of each quantity (closed form against finite
+differences, numpy.linalg, or a conserved energy) with explicit tolerances.
+"""
+import numpy as np
+import pytest
+
+from hybrid_force_control.arm import (
+    ArmParams,
+    cartesian_dynamics,
+    coriolis,
+    forward_kinematics,
+    gravity_torque,
+    inertia,
+    inv2,
+    inverse_kinematics,
+    jacobian,
+    jacobian_dot,
+    solve2,
+)
+from sim_node.plant import ContactParams, DisturbanceParams, Plant, step
+
+SEED = 20240611
+N_SAMPLES = 12
+G0 = 9.81  # m/s^2
+
+# The paper's arm (Liu 2013) and one with every parameter different, so a swapped m1/m2 or
+# l1/l2 in a formula cannot pass by symmetry of the defaults.
+ARMS = {
+    "liu2013": ArmParams(),
+    "asymmetric_gravity": ArmParams(m1=2.3, m2=0.7, l1=0.6, l2=1.1, gravity=G0),
+}
+
+_rng = np.random.default_rng(SEED)
+# Configurations anywhere, including the stretched (q2 = 0) and folded (q2 = pi) poses.
+Q_ANY = np.vstack([_rng.uniform(-np.pi, np.pi, (N_SAMPLES, 2)), [[0.0, 0.0], [0.7, np.pi], [-2.0, -np.pi]]])
+# Configurations away from the kinematic singularity sin q2 = 0, where J^-1 exists.
+_q_reg = _rng.uniform(-np.pi, np.pi, (4 * N_SAMPLES, 2))
+Q_REGULAR = _q_reg[np.abs(np.sin(_q_reg[:, 1])) > 0.3][:N_SAMPLES]
+DQ = _rng.uniform(-3.0, 3.0, (N_SAMPLES, 2))  # rad/s
+
+FD_STEP = 1e-6  # rad; central-difference truncation O(1e-12), round-off O(1e-16 / 1e-6) = 1e-10
+FD_ATOL = 1e-7  # margin of 1000 over that error for the O(1) entries of M, J, dJ
+
+ZERO_DISTURBANCE = DisturbanceParams(
+    joint_viscous=(0.0, 0.0), joint_coulomb=(0.0, 0.0), disturbance_amplitude=(0.0, 0.0), disturbance_frequency=0.0
+)
+NO_CONTACT = ContactParams(contact_model="unilateral", wall_x=9.0)  # reach l1 + l2 < 9 m: never touched
+
+DT = 1e-3  # s, the simulator's default period
+T_ENERGY = 1.0  # s
+OMEGA_MAX = 15.0  # rad/s, bound on every joint rate in the energy runs (asserted)
+# RK4 is 4th order and not symplectic: over T its relative energy error is about
+# T * Omega^5 * h^4 for the fastest rate Omega; 1 s * 15^5 * (1e-3)^4 = 7.6e-7. Allow 2.6x that.
+# Measured: <= 6e-10. A 0.1 % error in C alone drifts >= 1e-4, so the tolerance still bites.
+ENERGY_RTOL = 2e-6
+
+
+def central_difference(fn, q, dq, h=FD_STEP):
+    """d fn(q(t)) / dt along q(t) = q + t dq, by central difference."""
+    return (fn(q + h * dq) - fn(q - h * dq)) / (2.0 * h)
+
+
+def energy(arm: ArmParams, q: np.ndarray, dq: np.ndarray) -> float:
+    """Kinetic 0.5 dq^T M dq plus the point masses' potential m g y, J."""
+    y1 = arm.l1 * np.sin(q[0])
+    y2 = y1 + arm.l2 * np.sin(q[0] + q[1])
+    return 0.5 * dq @ inertia(arm, q) @ dq + arm.gravity * (arm.m1 * y1 + arm.m2 * y2)
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("q", Q_ANY)
+def test_inertia_symmetric_positive_definite(arm, q):
+    """M(q) is symmetric with strictly positive eigenvalues at every configuration."""
+    M = inertia(arm, q)
+    np.testing.assert_allclose(M, M.T, rtol=0.0, atol=1e-15)
+    assert np.linalg.eigvalsh(M).min() > 0.0
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("q, dq", list(zip(Q_ANY, np.vstack([DQ, DQ[:3]]))))
+def test_inertia_rate_minus_twice_coriolis_is_skew(arm, q, dq):
+    """dM/dt - 2C is skew-symmetric (C is the Christoffel form), with dM/dt by finite difference."""
+    N = central_difference(lambda x: inertia(arm, x), q, dq) - 2.0 * coriolis(arm, q, dq)
+    np.testing.assert_allclose(N + N.T, 0.0, atol=FD_ATOL)
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("dq0", [(0.5, 0.5), (2.0, -3.0), (-4.0, 6.0)])
+def test_energy_conserved_without_torque_friction_or_contact(arm, dq0):
+    """With tau = 0, no friction, no disturbance and no contact, kinetic plus potential energy stays constant."""
+    plant = Plant(arm, NO_CONTACT, ZERO_DISTURBANCE)
+    q, dq = np.array([0.3, -1.0]), np.array(dq0)
+    e0 = energy(arm, q, dq)
+    drift, rate = 0.0, 0.0
+    for k in range(int(round(T_ENERGY / DT))):
+        q, dq = step(plant, q, dq, np.zeros(2), k * DT, DT)
+        drift = max(drift, abs(energy(arm, q, dq) - e0))
+        rate = max(rate, np.abs(dq).max())
+    assert rate < OMEGA_MAX  # the tolerance's premise
+    assert drift / abs(e0) < ENERGY_RTOL
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+def test_gravity_torque_is_gradient_of_potential(arm):
+    """g(q) = dV/dq for V = g0 (m1 y1 + m2 y2), by finite difference of the potential."""
+    for q in Q_ANY:
+        for i in range(2):
+            e_i = np.eye(2)[i]
+            dV = central_difference(lambda x: energy(arm, x, np.zeros(2)), q, e_i)
+            assert dV == pytest.approx(gravity_torque(arm, q)[i], abs=FD_ATOL * max(1.0, arm.gravity))
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("q", Q_ANY)
+def test_jacobian_matches_finite_difference_of_forward_kinematics(arm, q):
+    """J = dr/dq: column i equals the central difference of FK along joint i."""
+    J_fd = np.column_stack([central_difference(lambda x: forward_kinematics(arm, x), q, np.eye(2)[i]) for i in range(2)])
+    np.testing.assert_allclose(jacobian(arm, q), J_fd, atol=FD_ATOL)
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("q, dq", list(zip(Q_ANY, np.vstack([DQ, DQ[:3]]))))
+def test_jacobian_rate_matches_finite_difference_of_jacobian(arm, q, dq):
+    """dJ/dt(q, dq) equals the central difference of J along dq."""
+    dJ_fd = central_difference(lambda x: jacobian(arm, x), q, dq)
+    np.testing.assert_allclose(jacobian_dot(arm, q, dq), dJ_fd, atol=FD_ATOL)
+
+
+def reachable_targets(arm: ArmParams, n: int, rng: np.random.Generator) -> np.ndarray:
+    """n tool positions strictly inside the annulus |l1 - l2| < |r| < l1 + l2, any direction."""
+    lo, hi = abs(arm.l1 - arm.l2), arm.l1 + arm.l2
+    radius = rng.uniform(lo + 0.02 * (hi - lo), hi - 0.02 * (hi - lo), n)
+    angle = rng.uniform(-np.pi, np.pi, n)
+    return np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])
+
+
+IK_ATOL = 1e-12  # m; closed-form IK, only round-off
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("elbow, q2_sign", [("up", -1.0), ("down", 1.0)])
+def test_inverse_kinematics_round_trip_and_branch(arm, elbow, q2_sign):
+    """FK(IK(r)) = r on both elbow branches; up takes q2 <= 0 with the elbow left of the base-to-tool line, down q2 >= 0."""
+    targets = reachable_targets(arm, N_SAMPLES, np.random.default_rng(SEED))
+    for r in targets:
+        q = inverse_kinematics(arm, r, elbow)
+        np.testing.assert_allclose(forward_kinematics(arm, q), r, atol=IK_ATOL)
+        assert q2_sign * q[1] > 0.0
+        elbow_pos = arm.l1 * np.array([np.cos(q[0]), np.sin(q[0])])
+        left_of_line = r[0] * elbow_pos[1] - r[1] * elbow_pos[0]  # z of r x elbow
+        assert -q2_sign * left_of_line > 0.0
+
+
+def test_inverse_kinematics_branches_are_mirror_images():
+    """The two branches reach the same point with opposite q2."""
+    arm = ArmParams()
+    r = np.array([1.5, 0.0])  # the paper's start, r0 = [1.5, 0]
+    q_up, q_down = inverse_kinematics(arm, r, "up"), inverse_kinematics(arm, r, "down")
+    assert q_up[1] == pytest.approx(-q_down[1], abs=1e-15)
+    assert q_up[0] == pytest.approx(-q_down[0], abs=1e-15)  # symmetric about the x axis for y = 0
+
+
+@pytest.mark.parametrize(
+    "r",
+    [(1.81, 0.0), (0.0, -2.5), (1.3, 1.3), (0.1, 0.0), (0.0, 0.0), (0.12, -0.12)],
+    ids=["just_beyond", "far_down", "diagonal", "inside_inner", "base", "inner_diag"],
+)
+def test_inverse_kinematics_out_of_reach_raises(r):
+    """A target outside |l1 - l2| <= |r| <= l1 + l2 raises ValueError."""
+    with pytest.raises(ValueError, match="reach"):
+        inverse_kinematics(ArmParams(), np.array(r))
+
+
+def test_inverse_kinematics_batch_with_one_unreachable_raises():
+    """A batch of targets with a single unreachable one raises, rather than returning NaN for it."""
+    with pytest.raises(ValueError):
+        inverse_kinematics(ArmParams(), np.array([[1.5, 0.0], [2.0, 0.0]]))
+
+
+def test_inverse_kinematics_rejects_unknown_branch():
+    """elbow other than 'up'/'down' is refused."""
+    with pytest.raises(ValueError, match="elbow"):
+        inverse_kinematics(ArmParams(), np.array([1.5, 0.0]), "sideways")
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("q, dq", list(zip(Q_REGULAR, DQ)))
+def test_cartesian_dynamics_matches_definition(arm, q, dq):
+    """(M_r, C_r, G_r) equal (2.5) evaluated with numpy.linalg.inv."""
+    J_inv = np.linalg.inv(jacobian(arm, q))
+    M = inertia(arm, q)
+    M_r, C_r, G_r = cartesian_dynamics(arm, q, dq)
+    np.testing.assert_allclose(M_r, J_inv.T @ M @ J_inv, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(C_r, J_inv.T @ (coriolis(arm, q, dq) - M @ J_inv @ jacobian_dot(arm, q, dq)) @ J_inv, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(G_r, J_inv.T @ gravity_torque(arm, q), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("q, dq", list(zip(Q_REGULAR, DQ)))
+def test_cartesian_inertia_spd_and_normal_axis_passivity(arm, q, dq):
+    """M_r is SPD and n^T (dM_r/dt - 2 C_r) n = 0 for n = [1, 0], the property (3.10) uses in force.py."""
+    M_r, C_r, _ = cartesian_dynamics(arm, q, dq)
+    np.testing.assert_allclose(M_r, M_r.T, rtol=1e-12, atol=1e-12)
+    assert np.linalg.eigvalsh(M_r).min() > 0.0
+    dM_r = central_difference(lambda x: cartesian_dynamics(arm, x, dq)[0], q, dq)
+    N_r = dM_r - 2.0 * C_r
+    scale = 1.0 + np.abs(dM_r).max()  # M_r grows like 1 / sin^2 q2; FD error scales with it
+    n = np.array([1.0, 0.0])
+    assert n @ N_r @ n == pytest.approx(0.0, abs=1e-6 * scale)
+    np.testing.assert_allclose(N_r + N_r.T, 0.0, atol=1e-6 * scale)  # the full matrix is skew too
+
+
+def _rows(fn, *arrays):
+    return np.stack([fn(*(a[i] for a in arrays)) for i in range(len(arrays[0]))])
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+def test_batched_inputs_equal_loop_over_rows(arm):
+    """Every arm function on (N, 2) inputs returns the stack of its results on each row."""
+    q, dq = Q_REGULAR, DQ[: len(Q_REGULAR)]
+    for fn in (inertia, gravity_torque, forward_kinematics, jacobian):
+        batched = fn(arm, q)
+        assert batched.shape[0] == len(q)
+        np.testing.assert_allclose(batched, _rows(lambda x: fn(arm, x), q), rtol=1e-14, atol=1e-14)
+    for fn in (coriolis, jacobian_dot):
+        np.testing.assert_allclose(fn(arm, q, dq), _rows(lambda x, v: fn(arm, x, v), q, dq), rtol=1e-14, atol=1e-14)
+    for i, batched in enumerate(cartesian_dynamics(arm, q, dq)):
+        looped = _rows(lambda x, v: cartesian_dynamics(arm, x, v)[i], q, dq)
+        np.testing.assert_allclose(batched, looped, rtol=1e-12, atol=1e-12)
+    r = reachable_targets(arm, N_SAMPLES, np.random.default_rng(SEED))
+    for elbow in ("up", "down"):
+        looped = _rows(lambda x: inverse_kinematics(arm, x, elbow), r)
+        np.testing.assert_allclose(inverse_kinematics(arm, r, elbow), looped, rtol=1e-14, atol=1e-14)
+
+
+def test_batched_linear_algebra_helpers():
+    """solve2 and inv2 on (N, 2, 2) agree with numpy.linalg row by row."""
+    A = jacobian(ArmParams(), Q_REGULAR)
+    b = DQ[: len(A)]
+    np.testing.assert_allclose(solve2(A, b), np.linalg.solve(A, b[..., None])[..., 0], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(inv2(A), np.linalg.inv(A), rtol=1e-10, atol=1e-12)
