@@ -16,19 +16,29 @@ import yaml
 from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.force import ForceConfig
 from hybrid_force_control.mixer import MixerConfig
-from hybrid_force_control.params import ConfigError, build, field_names
+from hybrid_force_control.params import ConfigError, build, field_names, param
 from hybrid_force_control.position import PositionConfig
 from hybrid_force_control.rbfln import RanParams
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
-from sim_node.simulator import SimParams
+from sim_node.simulator import SimNodeParams, SimParams
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """The MCAP recorder's parameters."""
+
+    bag_path: str = param("", "bag directory to create (required)", read_only=True)
+    topics: tuple = param((), "topics to record; empty records every topic, like `ros2 bag record -a`", read_only=True)
+    discovery_period: float = param(0.1, "how often to look for new topics, s", 0.001, 60.0, read_only=True)
+    queue_depth: int = param(10000, "subscription queue depth (reliable, keep-last)", 1, 10**7, read_only=True)
+
 
 # The dataclasses whose fields each node declares as parameters.
 NODE_PARAMS: dict[str, tuple[type, ...]] = {
-    "sim_node": (ArmParams, ContactParams, DisturbanceParams, SimParams),
+    "sim_node": (ArmParams, ContactParams, DisturbanceParams, SimParams, SimNodeParams),
     "position_controller": (PositionConfig,),
     "force_controller": (ForceConfig, ArmParams, RanParams),
     "torque_mixer": (MixerConfig,),
-    "mcap_recorder": (),
+    "mcap_recorder": (RecorderConfig,),
 }
 
 # Parameters every rclpy node declares itself.

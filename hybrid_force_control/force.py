@@ -103,13 +103,21 @@ class ForceController:
     """The force loop of the module docstring. Holds the network; step() advances it by dt."""
 
     def __init__(self, config: ForceConfig, arm: ArmParams, ran: RanParams) -> None:
-        self.config = config
-        self.arm = arm
+        self.net = Rbfln(ran)
+        self.reconfigure(config, arm, ran)
         self.t_prev: float | None = None  # s; the learning step is the time since the last call
         self.dr_prev = np.zeros(2)  # m/s, tool velocity at the last call
         self.U_prev = 0.0  # N, normal force commanded at the last call
         self.nn_prev = 0.0  # N, network output at the last call
-        self.net = Rbfln(ran)
+
+    def reconfigure(self, config: ForceConfig, arm: ArmParams, ran: RanParams) -> None:
+        """Take new parameters between two steps; the network keeps what it has learnt."""
+        if ran.max_units != self.net.ran.max_units:
+            raise ValueError("max_units cannot change while the network runs")
+        self.config = config
+        self.arm = arm
+        self.net.ran = ran
+        self.net.scale = np.asarray(ran.input_scale, dtype=float)
         self.robust_gain = 1.0 / (2.0 * config.gamma**2) + config.theta  # (3.7)
         adaptive = config.learning_law == "adaptive"
         self.gain_w = config.gain_w if adaptive else 0.0

@@ -34,7 +34,11 @@ def param(
 
 
 def kind(default: Any) -> str:
-    """The parameter type of a default: bool, int, float, str, float_array or str_array."""
+    """The parameter type of a default: bool, int, float, str, float_array or str_array.
+
+    An empty tuple is a string array of any length (e.g. a topic list); a non-empty array
+    default also fixes the array's length.
+    """
     if isinstance(default, bool):
         return "bool"
     if isinstance(default, int):
@@ -43,6 +47,8 @@ def kind(default: Any) -> str:
         return "float"
     if isinstance(default, str):
         return "str"
+    if default == ():
+        return "str_array"
     if isinstance(default, tuple) and all(isinstance(v, float) for v in default):
         return "float_array"
     if isinstance(default, tuple) and all(isinstance(v, str) for v in default):
@@ -85,7 +91,7 @@ def check_value(field: dataclasses.Field, value: Any) -> Any:
     else:
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
             raise ConfigError(f"{name}: expected a list of strings, got {value!r}")
-        if len(value) != len(field.default):
+        if field.default and len(value) != len(field.default):
             raise ConfigError(f"{name}: expected {len(field.default)} names, got {len(value)}")
         return tuple(value)
     for v in values:

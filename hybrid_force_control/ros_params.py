@@ -1,0 +1,140 @@
+"""ROS parameters for the core's configuration dataclasses: declaration, validation, live updates.
+
+A node lists the dataclasses it owns (config.NODE_PARAMS). Every field becomes a parameter
+with a ParameterDescriptor (description, range, read-only). The parameter files the node was
+started with are checked by the same rules as the offline engine (unknown keys and wrong types
+are errors). Live updates are validated by rebuilding the dataclasses: a bad value is rejected
+with the reason and the old one kept; accepted values wait in `pending` until the node takes
+them at its next step boundary.
+"""
+from __future__ import annotations
+
+import array
+import dataclasses
+import sys
+from typing import Any, Callable, Sequence
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from hybrid_force_control.config import NODE_PARAMS, ROS_BUILTIN, build_node_config, node_parameter_names, read_parameter_file
+from hybrid_force_control.params import ConfigError, kind
+
+
+def descriptor(field: dataclasses.Field) -> ParameterDescriptor:
+    """The ParameterDescriptor of one dataclass field."""
+    meta = field.metadata
+    d = ParameterDescriptor(description=meta["description"], read_only=meta["read_only"])
+    if meta["choices"]:
+        d.additional_constraints = "one of: " + ", ".join(meta["choices"])
+    k = kind(field.default)
+    if k == "float" and (meta["low"] is not None or meta["high"] is not None):
+        d.floating_point_range = [FloatingPointRange(from_value=float(meta["low"]), to_value=float(meta["high"]), step=0.0)]
+    elif k == "int" and (meta["low"] is not None or meta["high"] is not None):
+        d.integer_range = [IntegerRange(from_value=int(meta["low"]), to_value=int(meta["high"]), step=0)]
+    elif k == "float_array" and meta["low"] is not None:
+        d.additional_constraints = f"each value in [{meta['low']}, {meta['high']}]"
+    return d
+
+
+def plain(value: Any) -> Any:
+    """A parameter value as the dataclasses take it: arrays become tuples, an unset array ()."""
+    if value is None:
+        return ()
+    if isinstance(value, (list, tuple, array.array)):
+        return tuple(value)
+    return value
+
+
+def params_files(argv: Sequence[str]) -> list[str]:
+    """The --params-file arguments of a ROS command line."""
+    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
+
+
+class NodeParameters:
+    """Declares, validates and holds the configuration dataclasses of one node."""
+
+    def __init__(self, node: Node, node_name: str) -> None:
+        self.node = node
+        self.node_name = node_name
+        self.classes = NODE_PARAMS[node_name]
+        for path in params_files(sys.argv):
+            read_parameter_file(path)  # raises ConfigError naming the bad key or value
+        for cls in self.classes:
+            for f in dataclasses.fields(cls):
+                if f.default == ():
+                    default = Parameter.Type.STRING_ARRAY  # rclpy cannot infer the type of []
+                else:
+                    default = list(f.default) if isinstance(f.default, tuple) else f.default
+                node.declare_parameter(f.name, default, descriptor(f))
+        known = node_parameter_names(node_name)
+        unknown = sorted(set(node._parameter_overrides) - known - _all_names())
+        if unknown:
+            raise ConfigError(f"unknown parameter(s) for {node_name}: {', '.join(unknown)}")
+        self.values = {n: plain(node.get_parameter(n).value) for n in known - ROS_BUILTIN}
+        self.configs = self._build(self.values)
+        self.pending: dict[type, Any] | None = None
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def _build(self, values: dict[str, Any]) -> dict[type, Any]:
+        return {cls: build_node_config(self.node_name, cls, values) for cls in self.classes}
+
+    def get(self, cls: type) -> Any:
+        return self.configs[cls]
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        candidate = dict(self.values)
+        for p in params:
+            if p.name in ROS_BUILTIN:
+                continue
+            candidate[p.name] = plain(p.value)
+        try:
+            configs = self._build(candidate)
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.values = candidate
+        self.pending = configs
+        return SetParametersResult(successful=True)
+
+    def take_pending(self) -> dict[type, Any] | None:
+        """The configurations accepted since the last call, or None; call at a step boundary."""
+        pending, self.pending = self.pending, None
+        if pending is not None:
+            self.configs = pending
+        return pending
+
+
+def _all_names() -> frozenset[str]:
+    """Every parameter any node of the package declares ('/**' entries reach every node)."""
+    return frozenset().union(*(node_parameter_names(n) for n in NODE_PARAMS))
+
+
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """Init rclpy, spin the node that factory builds, and shut down cleanly (Jazzy-safe).
+
+    A node with a `done` Future spins until it completes and exits with its result.
+    A configuration error is printed as one line and gives exit status 2, not a traceback.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        done = getattr(node, "done", None)  # a node that ends by itself sets this Future's result
+        if done is None:
+            rclpy.spin(node)
+        else:
+            rclpy.spin_until_future_complete(node, done)
+            return int(done.result() or 0)
+    except ConfigError as exc:
+        print(f"{factory.__name__}: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
