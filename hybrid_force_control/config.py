@@ -122,6 +122,10 @@ class Scenario:
 
 def scenario_from_parameters(params: Mapping[str, Mapping[str, Any]]) -> Scenario:
     """A Scenario from {node: {parameter: value}}; missing nodes and keys take their defaults."""
+    for node, values in params.items():
+        if "use_sim_time" in values and not isinstance(values["use_sim_time"], bool):
+            raise ConfigError(f"{node}: use_sim_time: expected true or false, got {values['use_sim_time']!r}")
+
     def cfg(node: str, cls: type) -> Any:
         values = {k: v for k, v in params.get(node, {}).items() if k not in ROS_BUILTIN}
         return build_node_config(node, cls, values)

@@ -39,6 +39,7 @@ class Run:
     nn_output: np.ndarray  # (N,) N
     n_units: np.ndarray  # (N,) int
     in_contact: np.ndarray  # (N,) bool
+    U: np.ndarray  # (N,) N, normal force the force loop commands
 
     @property
     def t(self) -> np.ndarray:
@@ -70,7 +71,7 @@ def run(scenario: Scenario, progress: Callable[[int, int], None] | None = None) 
             ("t_ns", m.t_ns), ("q", m.q), ("dq", m.dq), ("r", m.r), ("f", m.f),
             ("r_d", loop.position.desired(t)[0]), ("tau_p", tau_p), ("tau_f", tau_f), ("tau", tau),
             ("e_f", fs.e_f), ("de_f", fs.de_f), ("x2", fs.x2), ("nn_output", fs.nn_output),
-            ("n_units", fs.n_units), ("in_contact", fs.in_contact),
+            ("n_units", fs.n_units), ("in_contact", fs.in_contact), ("U", fs.U),
         ):
             cols[name].append(value)
         loop.sim.advance(tau)

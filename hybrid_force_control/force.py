@@ -39,7 +39,7 @@ Force PD baseline (paper, Section 4: P = 57, D = 1.3) with the same feedforward 
 
 Contact transition (`contact_transition: guarded`, for the unilateral wall): until the
 measured normal force exceeds contact_threshold, the loop commands U = m_r k_approach
-(v_approach - dx) instead, a bounded-speed approach, and the network neither learns nor grows,
+(v_approach - dx) + g_r instead, a bounded-speed approach, and the network neither learns nor grows,
 so nothing winds up before contact.
 """
 from __future__ import annotations

@@ -35,8 +35,8 @@ class RanParams:
     """Growth and pruning of the hidden layer."""
 
     max_units: int = param(40, "hard cap on hidden units", 0, 1000, read_only=True)
-    delta_max: float = param(0.5, "initial novelty distance delta_max (scaled input units)", 0.0, 1e3)
-    delta_min: float = param(0.1, "final novelty distance delta_min (scaled input units)", 0.0, 1e3)
+    delta_max: float = param(0.5, "initial novelty distance delta_max (scaled input units)", 1e-6, 1e3)
+    delta_min: float = param(0.1, "final novelty distance delta_min (scaled input units); > 0 so that no unit has zero width", 1e-6, 1e3)
     delta_tau: float = param(2.0, "time constant of the decay from delta_max to delta_min, s", 1e-6, 1e6)
     e_min: float = param(0.2, "error a new unit needs, N", 0.0, 1e6)
     kappa: float = param(0.87, "overlap factor: width = kappa x distance to the nearest centre (Platt 1991)", 1e-6, 100.0)

@@ -1,0 +1,214 @@
+"""The force law (3.7), the force-PD baseline, the guarded contact transition, and the position loop (2.2)."""
+import numpy as np
+import pytest
+
+from hybrid_force_control.arm import ArmParams, cartesian_dynamics, inverse_kinematics, jacobian
+from hybrid_force_control.force import ForceConfig, ForceController
+from hybrid_force_control.params import ConfigError, build
+from hybrid_force_control.position import PositionConfig, PositionController
+from hybrid_force_control.rbfln import RanParams
+
+G0 = 9.81  # m/s^2
+Q = np.array([0.35, -0.9])  # rad
+DQ = np.array([0.4, -0.7])  # rad/s
+F = np.array([6.3, 0.2])  # N, wrench on the wall
+U_RTOL = 1e-12
+
+# The paper's gains (Section 4) and a second set that also meets (3.8): 8.5 - 2 * 2^2 = 0.5.
+FORCE_CONFIGS = {
+    "paper": ForceConfig(),
+    "other": ForceConfig(f_d=3.0, wall_stiffness=500.0, alpha=8.5, c=2.0, beta=0.5, theta=0.3, gamma=0.2),
+}
+# Nominal models: the paper's horizontal plane, and a vertical one so that G_r enters Delta.
+NOMINAL_ARMS = {"horizontal": ArmParams(), "vertical": ArmParams(m1=1.2, m2=0.9, gravity=G0)}
+
+
+def hand_computed_U(cfg: ForceConfig, arm: ArmParams, q, dq, f) -> float:
+    """(3.7) as written in force.py's docstring, with an empty network (P_f W_f + X V_f = 0)."""
+    k_e = cfg.wall_stiffness
+    M_r, C_r, G_r = cartesian_dynamics(arm, q, dq)
+    m_r, c_r, g_r = M_r[0, 0], C_r[0, 0], G_r[0]
+    dx = (jacobian(arm, q) @ dq)[0]
+    x1 = f[0] - cfg.f_d  # e_f (2.6)
+    de_f = k_e * dx  # dr = G_e^-1 (de_f + df_d), df_d = 0
+    x2 = de_f + cfg.alpha * x1  # (2.8)
+    delta = g_r + cfg.f_d  # m_r/k_e ddf_d + c_r/k_e df_d + g_r + f_d, constant f_d
+    omega = (m_r / k_e) * cfg.alpha * de_f + (c_r / k_e) * cfg.alpha * x1
+    robust = 1.0 / (2.0 * cfg.gamma**2) + cfg.theta
+    return -(k_e - 1.0) * x1 + delta - 0.0 - omega - robust * x2 / k_e
+
+
+@pytest.mark.parametrize("cfg", FORCE_CONFIGS.values(), ids=FORCE_CONFIGS.keys())
+@pytest.mark.parametrize("arm", NOMINAL_ARMS.values(), ids=NOMINAL_ARMS.keys())
+def test_hji_law_matches_hand_computation(cfg, arm):
+    """On the first call (network empty) U is (3.7) computed by hand, and tau_f = J^T [U, 0]."""
+    ctrl = ForceController(cfg, arm, RanParams())
+    tau_f, state = ctrl.step(0.0, Q, DQ, F)
+    U = hand_computed_U(cfg, arm, Q, DQ, F)
+    assert state.U == pytest.approx(U, rel=U_RTOL)
+    np.testing.assert_allclose(tau_f, jacobian(arm, Q).T @ np.array([U, 0.0]), rtol=U_RTOL)
+    assert state.e_f == pytest.approx(F[0] - cfg.f_d, rel=1e-15)
+    assert state.x2 == pytest.approx(state.de_f + cfg.alpha * state.e_f, rel=1e-15)
+    assert state.nn_output == 0.0 and state.n_units == 0 and state.in_contact
+
+
+def test_hji_law_cancels_gravity_through_delta():
+    """Switching on gravity in the nominal model changes U by exactly g_r = n^T J^-T g (Delta of (2.7))."""
+    cfg = FORCE_CONFIGS["paper"]
+    flat, vertical = ArmParams(), ArmParams(gravity=G0)
+    U_flat = ForceController(cfg, flat, RanParams()).step(0.0, Q, DQ, F)[1].U
+    U_vert = ForceController(cfg, vertical, RanParams()).step(0.0, Q, DQ, F)[1].U
+    g_r = cartesian_dynamics(vertical, Q, DQ)[2][0]
+    assert g_r != 0.0
+    assert U_vert - U_flat == pytest.approx(g_r, rel=1e-10)
+
+
+@pytest.mark.parametrize("f_x", [0.0, 4.0, 5.0, 9.5])
+@pytest.mark.parametrize("t", [0.0, 0.001, 0.002])
+def test_force_pd_baseline(f_x, t):
+    """The baseline is U = f_d - P e_f - D de_f (paper: P = 57, D = 1.3) and never touches the network."""
+    cfg = ForceConfig(controller="pd")
+    arm = ArmParams()
+    ctrl = ForceController(cfg, arm, RanParams())
+    f = np.array([f_x, 0.0])
+    for t_prev in (0.0, 0.001, 0.002)[: int(round(t / 0.001))]:
+        ctrl.step(t_prev, Q, DQ, f)
+    tau_f, state = ctrl.step(t, Q, DQ, f)
+    e_f = f_x - cfg.f_d
+    de_f = cfg.wall_stiffness * (jacobian(arm, Q) @ DQ)[0]
+    U = cfg.f_d - 57.0 * e_f - 1.3 * de_f
+    assert state.U == pytest.approx(U, rel=U_RTOL)
+    np.testing.assert_allclose(tau_f, jacobian(arm, Q).T @ np.array([U, 0.0]), rtol=U_RTOL)
+    assert ctrl.net.n_units == 0 and not ctrl.net.V.any()
+
+
+@pytest.mark.parametrize("alpha, c, beta", [(18.0, 3.0, 0.1), (18.1, 2.9, 0.1), (18.1, 3.0, 0.2), (1.0, 0.0, 2.0)])
+def test_force_config_enforces_condition_3_8(alpha, c, beta):
+    """The HJI law refuses alpha - 2 c^2 != beta with a ConfigError that cites (3.8)."""
+    with pytest.raises(ConfigError, match=r"\(3\.8\)"):
+        ForceConfig(alpha=alpha, c=c, beta=beta)
+    with pytest.raises(ConfigError, match=r"\(3\.8\)"):
+        build(ForceConfig, {"alpha": alpha, "c": c, "beta": beta})
+    ForceConfig(controller="pd", alpha=alpha, c=c, beta=beta)  # (3.8) binds only the HJI law
+
+
+def test_force_config_accepts_paper_gains():
+    """The paper's alpha = 18.1, c = 3, beta = 0.1 satisfy (3.8): 18.1 - 18 = 0.1."""
+    cfg = ForceConfig()
+    assert (cfg.alpha, cfg.c, cfg.beta) == (18.1, 3.0, 0.1)
+
+
+# A varied state sequence, 1 ms apart, so that the network would see novel inputs and large errors.
+_rng = np.random.default_rng(5)
+SEQ_Q = Q + _rng.uniform(-0.6, 0.6, (40, 2))
+SEQ_DQ = _rng.uniform(-2.0, 2.0, (40, 2))
+SEQ_DT = 1e-3  # s
+
+
+def run_sequence(cfg: ForceConfig, f_x: float):
+    ctrl = ForceController(cfg, ArmParams(), RanParams())
+    states = [ctrl.step(k * SEQ_DT, q, dq, np.array([f_x, 0.0]))[1] for k, (q, dq) in enumerate(zip(SEQ_Q, SEQ_DQ))]
+    return ctrl, states
+
+
+@pytest.mark.parametrize("f_x", [0.0, 0.3, 0.5])
+def test_guarded_transition_approaches_off_the_wall(f_x):
+    """Off the wall (f_x <= contact_threshold) the guarded loop commands U = m_r k_a (v_a - dx) and leaves the network empty."""
+    cfg = ForceConfig(contact_transition="guarded", contact_threshold=0.5, approach_speed=0.05, approach_gain=20.0)
+    ctrl, states = run_sequence(cfg, f_x)
+    arm = ArmParams()
+    for q, dq, state in zip(SEQ_Q, SEQ_DQ, states):
+        m_r = cartesian_dynamics(arm, q, dq)[0][0, 0]
+        dx = (jacobian(arm, q) @ dq)[0]
+        assert not state.in_contact
+        assert state.U == pytest.approx(m_r * 20.0 * (0.05 - dx), rel=U_RTOL)
+        assert state.n_units == 0 and state.nn_output == 0.0
+    assert ctrl.net.added == 0 and not ctrl.net.W.any() and not ctrl.net.V.any()
+
+
+def test_guarded_approach_compensates_gravity():
+    """In a vertical plane the approach law also carries the nominal g_r, so the tool does not sag before contact."""
+    # force.py's module docstring writes the approach law without g_r; the code adds it, which
+    # is what a velocity loop on m_r ddx = U - g_r needs. This pins the physically right behaviour.
+    arm = ArmParams(gravity=G0)
+    cfg = ForceConfig(contact_transition="guarded", contact_threshold=0.5, approach_speed=0.05, approach_gain=20.0)
+    _, state = ForceController(cfg, arm, RanParams()).step(0.0, Q, DQ, np.array([0.0, 0.0]))
+    M_r, _, G_r = cartesian_dynamics(arm, Q, DQ)
+    dx = (jacobian(arm, Q) @ DQ)[0]
+    assert G_r[0] != 0.0
+    assert state.U == pytest.approx(M_r[0, 0] * 20.0 * (0.05 - dx) + G_r[0], rel=U_RTOL)
+
+
+def test_same_sequence_grows_the_network_in_contact():
+    """Control for the test above: the same inputs in contact do grow the network, so 'no growth' is the guard's doing."""
+    _, states = run_sequence(ForceConfig(contact_transition="none"), 0.3)
+    assert states[-1].n_units > 0
+    _, states = run_sequence(ForceConfig(contact_transition="guarded", contact_threshold=0.5), 6.0)
+    assert all(s.in_contact for s in states) and states[-1].n_units > 0
+
+
+def test_guarded_transition_uses_hji_law_in_contact():
+    """Above the threshold the guarded loop is (3.7) itself."""
+    cfg = ForceConfig(contact_transition="guarded", contact_threshold=0.5)
+    arm = ArmParams()
+    _, state = ForceController(cfg, arm, RanParams()).step(0.0, Q, DQ, F)
+    assert state.in_contact
+    assert state.U == pytest.approx(hand_computed_U(cfg, arm, Q, DQ, F), rel=U_RTOL)
+
+
+# Position loop.
+POSITION_T = [0.0, 1.0, 5.0, 10.0]  # s, the paper's t in [0, 10]
+_prng = np.random.default_rng(9)
+_q = _prng.uniform(-np.pi, np.pi, (40, 2))
+POSITION_STATES = [(q, dq) for q, dq in zip(_q[np.abs(np.sin(_q[:, 1])) > 0.3][:8], _prng.uniform(-2.0, 2.0, (8, 2)))]
+
+
+def pd_2_2(cfg: PositionConfig, t: float, q, dq) -> np.ndarray:
+    """(2.2)-(2.3) by hand: q_d = IK(r_d(t)), dq_d = J(q_d)^-1 dr_d(t)."""
+    arm = ArmParams(l1=cfg.l1, l2=cfg.l2)
+    r_d = np.array([cfg.wall_x + cfg.f_d / cfg.wall_stiffness, cfg.y_d0 + cfg.y_d_rate * t])
+    q_d = inverse_kinematics(arm, r_d, cfg.elbow)
+    dq_d = np.linalg.solve(jacobian(arm, q_d), np.array([0.0, cfg.y_d_rate]))
+    return -np.asarray(cfg.kp) * (q - q_d) - np.asarray(cfg.kv) * (dq - dq_d)
+
+
+@pytest.mark.parametrize("t", POSITION_T)
+@pytest.mark.parametrize("q, dq", POSITION_STATES)
+def test_position_selection_leaves_normal_axis_to_force_loop(t, q, dq):
+    """With selection on, the Cartesian force J^-T tau_p has no x component; its y component is that of (2.2)."""
+    cfg = PositionConfig()
+    tau_p = PositionController(cfg).step(t, q, dq)
+    J = jacobian(ArmParams(l1=cfg.l1, l2=cfg.l2), q)
+    F_p = np.linalg.solve(J.T, tau_p)
+    F_pd = np.linalg.solve(J.T, pd_2_2(cfg, t, q, dq))
+    assert abs(F_p[0]) <= 1e-9 * max(1.0, np.abs(F_pd).max())
+    assert F_p[1] == pytest.approx(F_pd[1], rel=1e-9)
+
+
+@pytest.mark.parametrize("t", POSITION_T)
+@pytest.mark.parametrize("q, dq", POSITION_STATES)
+def test_position_without_selection_is_2_2_literally(t, q, dq):
+    """With selection off, tau_p = -K_p (q - q_d) - K_v (dq - dq_d), per joint."""
+    cfg = PositionConfig(kp=(2500.0, 1800.0), kv=(150.0, 90.0), selection=False)
+    np.testing.assert_allclose(PositionController(cfg).step(t, q, dq), pd_2_2(cfg, t, q, dq), rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("t", POSITION_T)
+def test_desired_path_is_the_papers(t):
+    """r_d(t) = [wall_x + f_d / k_e, 0.5 + 0.007 t] and dr_d = [0, 0.007] (paper, Section 4)."""
+    r_d, dr_d = PositionController(PositionConfig()).desired(t)
+    np.testing.assert_allclose(r_d, [1.6 + 5.0 / 100.0, 0.5 + 0.007 * t], rtol=1e-15)
+    np.testing.assert_array_equal(dr_d, [0.0, 0.007])
+
+
+def test_position_torque_vanishes_on_the_desired_path():
+    """On q_d(t) moving at dq_d(t) the PD exerts no torque, with or without selection."""
+    t = 3.0
+    for selection in (True, False):
+        cfg = PositionConfig(selection=selection)
+        ctrl = PositionController(cfg)
+        arm = ArmParams(l1=cfg.l1, l2=cfg.l2)
+        r_d, dr_d = ctrl.desired(t)
+        q_d = inverse_kinematics(arm, r_d, cfg.elbow)
+        dq_d = np.linalg.solve(jacobian(arm, q_d), dr_d)
+        np.testing.assert_allclose(ctrl.step(t, q_d, dq_d), 0.0, atol=1e-9)
