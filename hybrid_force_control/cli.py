@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -11,7 +13,9 @@ from typing import Sequence
 from hybrid_force_control.config import Scenario, load_scenario
 from hybrid_force_control.engine import run, signals
 from hybrid_force_control.metrics import compute
+from hybrid_force_control.graph import run_graph
 from hybrid_force_control.params import ConfigError
+from hybrid_force_control.runbag import signals_from_bag, write_run_bag
 
 
 class Progress:
@@ -23,23 +27,32 @@ class Progress:
         self.start = time.monotonic()
 
     def __call__(self, done: int, total: int) -> None:
-        pct = 100 * done // max(total, 1)
+        self.at(self.total_s * done / max(total, 1))
+
+    def at(self, sim_s: float) -> None:
+        """Show progress at sim_s simulated seconds."""
+        pct = min(100, int(100 * sim_s / self.total_s)) if self.total_s > 0 else 100
         if pct == self.last:
             return
         self.last = pct
         bar = "#" * (pct // 4) + "." * (25 - pct // 4)
-        sim_s = self.total_s * done / max(total, 1)
-        end = "\n" if done >= total else ""
+        end = "\n" if pct >= 100 else ""
         self.stream.write(f"\r{self.label} [{bar}] {sim_s:6.2f}/{self.total_s:.2f} s sim, {time.monotonic() - self.start:5.1f} s wall{end}")
         self.stream.flush()
 
 
-def scenario_metrics(scenario: Scenario, label: str = "", progress: bool = False) -> dict:
-    """Run a scenario offline and return its identification plus metrics."""
+def identify(scenario: Scenario) -> dict:
+    law = scenario.force.learning_law if scenario.force.controller == "rbfln_hji" else None
+    return {"controller": scenario.force.controller, "learning_law": law}
+
+
+def scenario_metrics(scenario: Scenario, label: str = "", progress: bool = False, bag: Path | None = None) -> dict:
+    """Run a scenario offline (writing a bag if asked) and return its identification plus metrics."""
     bar = Progress(label, scenario.sim.duration) if progress else None
     result = run(scenario, progress=bar)
-    law = scenario.force.learning_law if scenario.force.controller == "rbfln_hji" else None
-    return {"controller": scenario.force.controller, "learning_law": law, **compute(signals(result, scenario))}
+    if bag is not None:
+        write_run_bag(result, scenario, bag)
+    return {**identify(scenario), **compute(signals(result, scenario))}
 
 
 def format_table(rows: Sequence[dict], labels: Sequence[str]) -> str:
@@ -57,11 +70,36 @@ def format_table(rows: Sequence[dict], labels: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
+def default_bag(config: str) -> Path:
+    return Path("bags") / f"{Path(config).stem}_{time.strftime('%Y%m%d_%H%M%S')}"
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.config)
-    if not args.offline:
-        raise ConfigError("the ROS graph run is not available yet; use --offline")
-    m = scenario_metrics(scenario, Path(args.config).stem, progress=not args.json and sys.stderr.isatty())
+    if args.duration is not None:
+        scenario = dataclasses.replace(scenario, sim=dataclasses.replace(scenario.sim, duration=args.duration))
+    label = Path(args.config).stem
+    show_progress = not args.json and sys.stderr.isatty()
+    bag = Path(args.bag) if args.bag else None
+    if bag is not None and bag.exists():
+        if not args.overwrite:
+            raise ConfigError(f"bag {bag} already exists (pass --overwrite to replace it)")
+        shutil.rmtree(bag)
+    if args.offline:
+        m = scenario_metrics(scenario, label, progress=show_progress, bag=bag)
+    else:
+        bag = bag or default_bag(args.config)
+        bar = Progress(label, scenario.sim.duration) if show_progress else None
+        result = run_graph(args.config, bag, args.mode, args.duration, progress=(lambda t: bar.at(t)) if bar else None)
+        if bar:
+            bar.at(scenario.sim.duration)
+        sig = signals_from_bag(bag, scenario)
+        m = {**identify(scenario), **compute(sig)}
+        steps = len(sig.t)
+        print(f"{label}: {args.mode} graph run, {steps} of {scenario.sim.steps} steps in {result.wall_s:.1f} s wall; bag {bag}", file=sys.stderr)
+        if steps != scenario.sim.steps:
+            print(f"hfc: the bag holds {steps} complete steps, expected {scenario.sim.steps}", file=sys.stderr)
+            return 1
     if args.json:
         print(json.dumps(m))
     else:
@@ -74,7 +112,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="run a scenario parameter file and print its metrics")
     p.add_argument("config", help="scenario file, e.g. config/paper_rbfln_hji.yaml")
-    p.add_argument("--offline", action="store_true", help="run the offline engine (no ROS)")
+    p.add_argument("--offline", action="store_true", help="run the offline engine (no ROS, no DDS)")
+    p.add_argument("--bag", help="bag directory to write (graph runs default to bags/<config>_<time>)")
+    p.add_argument("--overwrite", action="store_true", help="replace the bag if it exists")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="graph run pacing")
+    p.add_argument("--duration", type=float, help="simulated seconds, instead of the config's")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=cmd_run)
     return parser

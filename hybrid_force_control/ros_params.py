@@ -16,6 +16,7 @@ from typing import Any, Callable, Sequence
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -49,6 +50,14 @@ def plain(value: Any) -> Any:
     return value
 
 
+def _value(node: Node, name: str) -> Any:
+    """A declared parameter's value; None for an array declared by type that nothing set."""
+    try:
+        return node.get_parameter(name).value
+    except ParameterUninitializedException:
+        return None
+
+
 def params_files(argv: Sequence[str]) -> list[str]:
     """The --params-file arguments of a ROS command line."""
     return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
@@ -74,7 +83,7 @@ class NodeParameters:
         unknown = sorted(set(node._parameter_overrides) - known - _all_names())
         if unknown:
             raise ConfigError(f"unknown parameter(s) for {node_name}: {', '.join(unknown)}")
-        self.values = {n: plain(node.get_parameter(n).value) for n in known - ROS_BUILTIN}
+        self.values = {n: plain(_value(node, n)) for n in known - ROS_BUILTIN}
         self.configs = self._build(self.values)
         self.pending: dict[type, Any] | None = None
         node.add_on_set_parameters_callback(self._on_set)

@@ -1,0 +1,154 @@
+"""Start the node graph as separate processes, the way `ros2 run` would, record it and stop it.
+
+Each node is started from <prefix>/lib/hybrid_force_control/<name>, the executable that
+`ros2 run hybrid_force_control <name>` runs, found through the ament index, with
+`--ros-args --params-file CONFIG`. The recorder starts first and the sim waits until the
+recorder and every controller are connected, so the bag holds the run from its first step.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+from hybrid_force_control.params import ConfigError
+
+PACKAGE = "hybrid_force_control"
+NODES = ("mcap_recorder", "position_controller", "force_controller", "torque_mixer", "sim_node")
+STOP_GRACE_S = 1.0  # s, for the recorder to take the last messages after the sim ends
+STOP_TIMEOUT_S = 10.0  # s, for a node to exit after SIGINT before it is killed
+
+
+def ros_environment() -> dict[str, str]:
+    """This process's environment, with the venv as ament prefix if none is set."""
+    env = dict(os.environ)
+    if not env.get("AMENT_PREFIX_PATH"):
+        env["AMENT_PREFIX_PATH"] = sys.prefix
+    return env
+
+
+def executable(name: str, env: dict[str, str] | None = None) -> Path:
+    """<prefix>/lib/hybrid_force_control/<name>, resolved as `ros2 run` resolves it."""
+    env = env or ros_environment()
+    for prefix in env["AMENT_PREFIX_PATH"].split(os.pathsep):
+        marker = Path(prefix, "share", "ament_index", "resource_index", "packages", PACKAGE)
+        if marker.is_file():
+            path = Path(prefix, "lib", PACKAGE, name)
+            if not os.access(path, os.X_OK):
+                raise ConfigError(f"{path} is missing or not executable; reinstall the package")
+            return path
+    raise ConfigError(f"package {PACKAGE} is not in the ament index of AMENT_PREFIX_PATH={env['AMENT_PREFIX_PATH']}")
+
+
+@dataclass
+class GraphRun:
+    """Outcome of one graph run."""
+
+    bag: Path
+    logs: Path
+    returncodes: dict[str, int] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+class Graph:
+    """The node processes of one run; a context manager that never leaves one behind."""
+
+    def __init__(self, config: Path, logs: Path, env: dict[str, str] | None = None) -> None:
+        self.config = config
+        self.logs = logs
+        self.env = env or ros_environment()
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, overrides: Sequence[str] = ()) -> subprocess.Popen:
+        """Start node `name` with the scenario file and `-p name:key:=value` overrides."""
+        argv = [str(executable(name, self.env)), "--ros-args", "--params-file", str(self.config)]
+        for o in overrides:
+            argv += ["-p", f"{name}:{o}"]  # node-qualified, so it wins over the file's node block
+        log = open(self.logs / f"{name}.log", "wb")
+        self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+        log.close()
+        return self.procs[name]
+
+    def stop(self) -> dict[str, int]:
+        """SIGINT every node still running, wait, kill what does not exit; return exit codes."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        return {n: p.returncode for n, p in self.procs.items()}
+
+    def __enter__(self) -> Graph:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def run_graph(
+    config: str | Path,
+    bag: str | Path,
+    mode: str = "lockstep",
+    duration: float | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> GraphRun:
+    """Run the scenario file through the graph, recording every topic to `bag`.
+
+    progress(t) is called with the sim time in seconds as /clock advances.
+    Raises ConfigError if the sim does not finish cleanly; the node logs say why.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+
+    from hybrid_force_control.messages import QOS, TOPIC_CLOCK
+
+    config, bag = Path(config).resolve(), Path(bag).resolve()
+    if bag.exists():
+        raise ConfigError(f"bag {bag} already exists")
+    logs = bag.parent / f"{bag.name}.logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    result = GraphRun(bag=bag, logs=logs)
+    started = time.monotonic()
+    sim_overrides = [f"mode:={mode}", "extra_subscribers:=1"]
+    if duration is not None:
+        sim_overrides.append(f"duration:={float(duration)!r}")
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        monitor = rclpy.create_node("hfc_run_monitor", context=context)
+        if progress is not None:
+            monitor.create_subscription(Clock, TOPIC_CLOCK, lambda msg: progress(msg.clock.sec + msg.clock.nanosec * 1e-9), QOS)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(monitor)
+        with Graph(config, logs) as graph:
+            graph.start("mcap_recorder", [f"bag_path:={bag}"])
+            for name in ("position_controller", "force_controller", "torque_mixer"):
+                graph.start(name)
+            sim = graph.start("sim_node", sim_overrides)
+            while sim.poll() is None:
+                executor.spin_once(timeout_sec=0.1)
+                dead = [n for n, p in graph.procs.items() if p.poll() is not None and n != "sim_node"]
+                if dead:
+                    raise ConfigError(f"{', '.join(dead)} exited during the run; see {logs}")
+            end = time.monotonic() + STOP_GRACE_S
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+            result.returncodes = graph.stop()
+        monitor.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    result.wall_s = time.monotonic() - started
+    if result.returncodes.get("sim_node") != 0:
+        raise ConfigError(f"sim_node exited with status {result.returncodes.get('sim_node')}; see {logs / 'sim_node.log'}")
+    return result

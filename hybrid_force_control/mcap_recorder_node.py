@@ -1,0 +1,175 @@
+"""MCAP recorder node `mcap_recorder`: `ros2 bag record -a` (storage mcap) built on rclpy.
+
+Every discovery_period it polls the graph and subscribes to each topic that has a publisher
+and that it does not record yet, so topics that appear later are recorded too. Like rosbag2
+it records /rosout and /parameter_events, skips hidden topics (a name part starting with '_')
+unless they are listed in `topics`, and adapts its request to the publishers' offers:
+reliable unless a publisher is best effort, transient local only if every publisher is.
+Messages are taken with raw=True and written unchanged: log_time is the receive time
+(time.time_ns()), publish_time the publisher's source timestamp. The bag is finalized on
+SIGINT and SIGTERM, after the messages already queued are written.
+
+    mcap_recorder --ros-args -p bag_path:=bags/run1 [-p "topics:=[/joint_states]"]
+"""
+from __future__ import annotations
+
+import functools
+import signal
+import threading
+import time
+from typing import Any
+
+import rclpy
+from rclpy.event_handler import QoSMessageLostInfo, SubscriptionEventCallbacks
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
+from rclpy.subscription import Subscription
+
+from hybrid_force_control.bag import BagError, BagWriter, message_class, qos_profiles_yaml
+from hybrid_force_control.config import RecorderConfig
+from hybrid_force_control.params import ConfigError
+from hybrid_force_control.ros_params import NodeParameters
+
+DRAIN_QUIET_S = 0.2  # s without a message that ends the drain after a stop signal
+DRAIN_LIMIT_S = 5.0  # s, the longest the drain may take
+
+
+def is_hidden(topic: str) -> bool:
+    """True for topics that ROS tools hide, e.g. /foo/_action/status."""
+    return any(part.startswith("_") for part in topic.split("/"))
+
+
+class McapRecorder(Node):
+    """Records topics of the ROS graph into one rosbag2 MCAP bag.
+
+    Library use: construct it (parameter_overrides=[Parameter('bag_path', value=...)]), spin
+    it in any executor, then call close(), which finalizes the bag and returns the counts;
+    summary() gives the lines that main() logs at the end.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("mcap_recorder", **kwargs)
+        config: RecorderConfig = NodeParameters(self, "mcap_recorder").get(RecorderConfig)
+        bag_path, topics, period = config.bag_path, config.topics, config.discovery_period
+        self.queue_depth = config.queue_depth
+        if not bag_path:
+            raise ConfigError("parameter bag_path is required: --ros-args -p bag_path:=PATH")
+        self.only_topics = frozenset(topics)
+        self.writer = BagWriter(bag_path)
+        self.lost: dict[str, int] = {}  # messages the middleware reported lost, per topic
+        self._recorded: dict[str, Subscription] = {}
+        self._ignored: set[str] = set()  # topics already warned about
+        self.last_message_at = time.monotonic()
+        self.get_logger().info(f"recording to {self.writer.path} ({self.writer.file_path.name})")
+        self.discover()
+        self._timer = self.create_timer(period, self.discover)
+
+    def discover(self) -> list[str]:
+        """Subscribe to every new topic that has a publisher; return the new topic names."""
+        new = []
+        for name, types in self.get_topic_names_and_types():
+            if name in self._recorded or name in self._ignored:
+                continue
+            if self.only_topics and name not in self.only_topics:
+                continue
+            if not self.only_topics and is_hidden(name):
+                continue
+            offers = [info.qos_profile for info in self.get_publishers_info_by_topic(name)]
+            if not offers:
+                continue  # nothing to record yet, and no offer to adapt the request to
+            if len(types) != 1:
+                self._ignore(name, f"has {len(types)} types ({', '.join(types)})")
+                continue
+            try:
+                msg_type = message_class(types[0])
+                self.writer.add_topic(name, types[0], qos=qos_profiles_yaml(offers))
+            except BagError as exc:
+                self._ignore(name, str(exc))
+                continue
+            self._recorded[name] = self.create_subscription(
+                msg_type,
+                name,
+                functools.partial(self._on_message, name),
+                self._request_qos(offers),
+                raw=True,
+                event_callbacks=SubscriptionEventCallbacks(message_lost=functools.partial(self._on_lost, name)),
+            )
+            new.append(name)
+            self.get_logger().info(f"subscribed to {name} [{types[0]}]")
+        return new
+
+    def _request_qos(self, offers: list[QoSProfile]) -> QoSProfile:
+        """rosbag2's adapt_request_to_offers with keep-last queue_depth."""
+        reliable = all(q.reliability == QoSReliabilityPolicy.RELIABLE for q in offers)
+        latched = all(q.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL for q in offers)
+        return QoSProfile(
+            history=QoSHistoryPolicy.KEEP_LAST,
+            depth=self.queue_depth,
+            reliability=QoSReliabilityPolicy.RELIABLE if reliable else QoSReliabilityPolicy.BEST_EFFORT,
+            durability=QoSDurabilityPolicy.TRANSIENT_LOCAL if latched else QoSDurabilityPolicy.VOLATILE,
+        )
+
+    def _ignore(self, name: str, reason: str) -> None:
+        self._ignored.add(name)
+        self.get_logger().warn(f"not recording {name}: {reason}")
+
+    def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        if self.writer.closed:
+            return
+        self.last_message_at = time.monotonic()
+        self.writer.write(topic, data, time.time_ns(), info.get("source_timestamp") or None)
+
+    def _on_lost(self, topic: str, event: QoSMessageLostInfo) -> None:
+        self.lost[topic] = self.lost.get(topic, 0) + event.total_count_change
+
+    def close(self) -> dict[str, int]:
+        """Finalize the bag (idempotent) and return the messages written per topic."""
+        self.writer.close()
+        return self.writer.counts
+
+    def summary(self) -> list[str]:
+        """Log lines: the bag, per-topic counts and any messages the middleware lost."""
+        counts = self.writer.counts
+        lines = [f"bag {self.writer.path}: {sum(counts.values())} messages on {len(counts)} topics"]
+        for name, count in counts.items():
+            lost = self.lost.get(name, 0)
+            lines.append(f"  {name}: {count}" + (f" ({lost} lost by the middleware)" if lost else ""))
+        return lines
+
+
+def main(args: list[str] | None = None) -> int:
+    # rclpy's own handlers would shut the context down at once and drop what is still queued;
+    # these only ask the loop to stop, so the queues are drained into the bag first.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    node = None
+    logger = rclpy.logging.get_logger("mcap_recorder")
+    try:
+        node = McapRecorder()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+        deadline = time.monotonic() + DRAIN_LIMIT_S
+        while time.monotonic() - node.last_message_at < DRAIN_QUIET_S and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+    except (ConfigError, BagError) as exc:
+        logger.error(str(exc))
+        return 1
+    finally:
+        if node is not None:
+            node.close()
+            log = logger.warn if any(node.lost.values()) else logger.info
+            for line in node.summary():
+                log(line)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

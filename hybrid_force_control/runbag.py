@@ -1,0 +1,72 @@
+"""Runs as bags: the offline engine's run written with the graph's topics, and bags read back as signals.
+
+An offline bag holds exactly the messages the lockstep graph publishes, in the order it
+publishes them, stamped with sim time; its log times are the stamps, since no message was
+received. Reading works on any bag of the graph (offline or recorded).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from hybrid_force_control import messages as m
+from hybrid_force_control.bag import BagReader, BagWriter, decode
+from hybrid_force_control.config import Scenario
+from hybrid_force_control.engine import Run
+from hybrid_force_control.force import ForceState
+from hybrid_force_control.metrics import Signals
+from hybrid_force_control.position import PositionController
+from hybrid_force_control.timebase import ns_to_s
+
+
+def write_run_bag(run: Run, scenario: Scenario, path: str | Path) -> Path:
+    """Write run to a new bag directory at path, topic for topic as the graph would publish it."""
+    names = scenario.sim.joint_names
+    force = scenario.force
+    with BagWriter(path) as bag:
+        for k, t_ns in enumerate(run.t_ns.tolist()):
+            fs = ForceState(*(getattr(run, n)[k].item() for n in ForceState._fields))
+            for topic, msg in (
+                (m.TOPIC_CLOCK, m.clock(t_ns)),
+                (m.TOPIC_JOINT_STATES, m.joint_state(t_ns, names, run.q[k], run.dq[k], run.tau[k - 1] if k else np.zeros(2))),
+                (m.TOPIC_WRENCH, m.wrench(t_ns, run.f[k])),
+                (m.TOPIC_EE_POSE, m.ee_pose(t_ns, run.r[k], run.q[k])),
+                (m.TOPIC_TAU_P, m.torque(t_ns, names, run.tau_p[k])),
+                (m.TOPIC_TAU_F, m.torque(t_ns, names, run.tau_f[k])),
+                (m.TOPIC_FORCE_STATE, m.force_state(t_ns, fs, force.controller, force.learning_law)),
+                (m.TOPIC_COMMAND, m.torque(t_ns, names, run.tau[k])),
+            ):
+                bag.write_message(topic, msg, t_ns)
+    return Path(path)
+
+
+def read_topics(path: str | Path, topics: list[str]) -> dict[str, list]:
+    """{topic: decoded messages in log-time order} for the given topics, in one pass."""
+    out: dict[str, list] = {t: [] for t in topics}
+    for rec in BagReader(path).messages(topics=topics):
+        out[rec.topic].append(decode(rec))
+    return out
+
+
+def signals_from_bag(path: str | Path, scenario: Scenario) -> Signals:
+    """The metrics' signals from a bag of the graph; y_d and x_d come from the scenario."""
+    msgs = read_topics(path, [m.TOPIC_WRENCH, m.TOPIC_EE_POSE, m.TOPIC_COMMAND, m.TOPIC_FORCE_STATE])
+    wrench = {m.stamp_ns(w): m.force_vector(w)[0] for w in msgs[m.TOPIC_WRENCH]}
+    pose = {m.stamp_ns(p): (p.pose.position.x, p.pose.position.y) for p in msgs[m.TOPIC_EE_POSE]}
+    command = {m.stamp_ns(c): m.effort(c) for c in msgs[m.TOPIC_COMMAND]}
+    units = {m.stamp_ns(s): s.position[m.STATE_NAMES.index("n_units")] for s in msgs[m.TOPIC_FORCE_STATE]}
+    t_ns = np.array(sorted(t for t in command if t in wrench and t in pose))  # the completed steps
+    position = PositionController(scenario.position)
+    contact = scenario.plant.contact
+    f_d = scenario.force.f_d
+    return Signals(
+        t=t_ns / 1e9,
+        f=np.array([wrench[t] for t in t_ns]),
+        r=np.array([pose[t] for t in t_ns]),
+        y_d=np.array([position.desired(ns_to_s(int(t)))[0][1] for t in t_ns]),
+        tau=np.array([command[t] for t in t_ns]),
+        n_units=np.array([units.get(t, 0) for t in t_ns]),
+        f_d=f_d,
+        x_d=contact.wall_x + f_d / contact.wall_stiffness,
+    )

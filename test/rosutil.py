@@ -1,0 +1,84 @@
+"""Helpers for tests that talk to real nodes over DDS: a probe node in the test process, and
+node processes started from their installed executables, always stopped in the end."""
+from __future__ import annotations
+
+import contextlib
+import signal
+import subprocess
+import time
+from pathlib import Path
+from typing import Callable, Iterator
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+
+from hybrid_force_control.graph import executable, ros_environment
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config"
+
+
+class Probe:
+    """A node in the test process with its own context, spun on demand."""
+
+    def __init__(self, name: str = "test_probe") -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, done: Callable[[], bool], timeout: float, what: str) -> None:
+        """Spin until done() is true; fail the test naming `what` after timeout seconds."""
+        end = time.monotonic() + timeout
+        while not done():
+            if time.monotonic() > end:
+                raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@contextlib.contextmanager
+def probe(name: str = "test_probe") -> Iterator[Probe]:
+    p = Probe(name)
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def start(name: str, config: Path | None = None, *params: str, log: Path | None = None) -> subprocess.Popen:
+    """Start node `name` from <prefix>/lib/hybrid_force_control/<name> with optional params file."""
+    argv = [str(executable(name)), "--ros-args"]
+    if config is not None:
+        argv += ["--params-file", str(config)]
+    for p in params:
+        argv += ["-p", f"{name}:{p}"]
+    out = open(log, "wb") if log else subprocess.DEVNULL
+    return subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=ros_environment(), start_new_session=True)
+
+
+@contextlib.contextmanager
+def processes(*procs: subprocess.Popen) -> Iterator[list[subprocess.Popen]]:
+    """Yield the processes; SIGINT, then SIGKILL, every one still running at the end."""
+    plist = list(procs)
+    try:
+        yield plist
+    finally:
+        for p in plist:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in plist:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()

@@ -1,0 +1,157 @@
+"""Each node alone, as a separate process over DDS: the test feeds its inputs and checks its outputs,
+including stamp matching, against the core computed in the test process."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from hybrid_force_control import messages as m
+from hybrid_force_control.config import load_scenario
+from hybrid_force_control.force import ForceController
+from hybrid_force_control.position import PositionController
+from hybrid_force_control.timebase import ns_to_s
+from rosutil import CONFIG, probe, processes, start
+from sim_node.simulator import Simulator
+
+PAPER = CONFIG / "paper_rbfln_hji.yaml"
+NAMES = ("joint1", "joint2")
+DT_NS = 1_000_000
+TIMEOUT = 20.0  # s, for discovery and answers on a loaded machine
+QUIET = 0.5  # s, how long silence must last to count as "no answer"
+
+
+class Inbox:
+    """Messages received on one topic, by stamp."""
+
+    def __init__(self, node, msg_type, topic):
+        self.msgs: list = []
+        self.sub = node.create_subscription(msg_type, topic, self.msgs.append, m.QOS)
+
+    def stamps(self) -> list[int]:
+        return [m.stamp_ns(x) for x in self.msgs]
+
+
+def wait_matched(p, pubs, subs) -> None:
+    p.spin_until(lambda: all(x.get_subscription_count() > 0 for x in pubs) and all(s.sub.get_publisher_count() > 0 for s in subs), TIMEOUT, "the node to connect")
+
+
+def state_msg(k: int, q, dq) -> JointState:
+    return m.joint_state(k * DT_NS, NAMES, np.asarray(q), np.asarray(dq), np.zeros(2))
+
+
+Q = (0.45, -1.05)
+DQ = (0.1, -0.2)
+
+
+def test_force_controller_pairs_state_and_wrench_by_exact_stamp():
+    """A torque comes only for a stamp with both inputs, carries that stamp, and equals the core's (3.7)."""
+    sc = load_scenario(PAPER)
+    ref = ForceController(sc.force, sc.force_arm, sc.ran)
+    with processes(start("force_controller", PAPER)), probe() as p:
+        js = p.node.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS)
+        wr = p.node.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS)
+        tau = Inbox(p.node, JointState, m.TOPIC_TAU_F)
+        state = Inbox(p.node, JointState, m.TOPIC_FORCE_STATE)
+        wait_matched(p, [js, wr], [tau, state])
+        f = np.array([4.2, 0.0])
+        js.publish(state_msg(0, Q, DQ))
+        p.spin_for(QUIET)
+        assert tau.msgs == [], "answered a joint state without its wrench"
+        wr.publish(m.wrench(0, f))
+        p.spin_until(lambda: len(tau.msgs) == 1, TIMEOUT, "the torque for stamp 0")
+        expected, fs = ref.step(0.0, np.array(Q), np.array(DQ), f)
+        assert tau.stamps() == [0]
+        assert m.effort(tau.msgs[0]).tolist() == expected.tolist()
+        assert tau.msgs[0].name == list(NAMES)
+        p.spin_until(lambda: len(state.msgs) == 1, TIMEOUT, "the force-loop state")
+        assert dict(zip(state.msgs[0].name, state.msgs[0].position))["e_f"] == fs.e_f
+        assert state.msgs[0].header.frame_id == "rbfln_hji/paper"
+        # Mismatched stamps never pair; the matching wrench then completes step 1.
+        js.publish(state_msg(1, Q, DQ))
+        wr.publish(m.wrench(2 * DT_NS, f))
+        p.spin_for(QUIET)
+        assert tau.stamps() == [0]
+        wr.publish(m.wrench(DT_NS, f))
+        p.spin_until(lambda: len(tau.msgs) == 2, TIMEOUT, "the torque for stamp 1")
+        expected, _ = ref.step(ns_to_s(DT_NS), np.array(Q), np.array(DQ), f)
+        assert tau.stamps() == [0, DT_NS]
+        assert m.effort(tau.msgs[1]).tolist() == expected.tolist()
+        # A repeated request for the last step gets the same answer; the network is not stepped twice.
+        js.publish(state_msg(1, Q, DQ))
+        p.spin_until(lambda: len(tau.msgs) == 3, TIMEOUT, "the repeated answer")
+        assert m.effort(tau.msgs[2]).tolist() == expected.tolist()
+
+
+def test_position_controller_answers_each_state_with_its_stamp():
+    """tau_p carries the stamp of the joint state it answers and equals the core's (2.2) with selection."""
+    sc = load_scenario(PAPER)
+    ref = PositionController(sc.position)
+    with processes(start("position_controller", PAPER)), probe() as p:
+        js = p.node.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS)
+        tau = Inbox(p.node, JointState, m.TOPIC_TAU_P)
+        wait_matched(p, [js], [tau])
+        for k in (0, 1, 5):
+            js.publish(state_msg(k, Q, DQ))
+        p.spin_until(lambda: len(tau.msgs) == 3, TIMEOUT, "three torques")
+        assert tau.stamps() == [0, DT_NS, 5 * DT_NS]
+        for k, msg in zip((0, 1, 5), tau.msgs):
+            assert m.effort(msg).tolist() == ref.step(ns_to_s(k * DT_NS), np.array(Q), np.array(DQ)).tolist()
+
+
+def test_torque_mixer_sums_torques_of_the_same_stamp_only():
+    """The command is tau_p + tau_f for a stamp both arrived for, and nothing for an unpaired stamp."""
+    with processes(start("torque_mixer", PAPER)), probe() as p:
+        tp = p.node.create_publisher(JointState, m.TOPIC_TAU_P, m.QOS)
+        tf = p.node.create_publisher(JointState, m.TOPIC_TAU_F, m.QOS)
+        cmd = Inbox(p.node, JointState, m.TOPIC_COMMAND)
+        wait_matched(p, [tp, tf], [cmd])
+        tp.publish(m.torque(0, NAMES, np.array([1.5, -2.0])))
+        tf.publish(m.torque(DT_NS, NAMES, np.array([10.0, 20.0])))
+        p.spin_for(QUIET)
+        assert cmd.msgs == []
+        tp.publish(m.torque(DT_NS, NAMES, np.array([0.25, 0.5])))
+        p.spin_until(lambda: len(cmd.msgs) == 1, TIMEOUT, "the command for stamp 1")
+        assert cmd.stamps() == [DT_NS]
+        assert m.effort(cmd.msgs[0]).tolist() == [10.25, 20.5]
+        # The older, never-completed stamp 0 stays unanswered even when its partner comes late.
+        tf.publish(m.torque(0, NAMES, np.array([1.0, 1.0])))
+        p.spin_for(QUIET)
+        assert cmd.stamps() == [DT_NS]
+
+
+def test_sim_node_steps_only_on_the_command_for_its_current_stamp():
+    """Lockstep: the sim waits for its graph, publishes state k, and integrates only on the command stamped t_k."""
+    sc = load_scenario(PAPER)
+    ref = Simulator(sc.plant, sc.sim)
+    steps = 3
+    with processes(start("sim_node", PAPER, f"duration:={steps * 0.001}", "resend_period:=30.0")) as procs, probe() as p:
+        js = [Inbox(p.node, JointState, m.TOPIC_JOINT_STATES) for _ in range(2)]  # as two controllers
+        wrench = Inbox(p.node, WrenchStamped, m.TOPIC_WRENCH)
+        Inbox(p.node, PoseStamped, m.TOPIC_EE_POSE)
+        Inbox(p.node, Clock, m.TOPIC_CLOCK)
+        for topic in (m.TOPIC_TAU_P, m.TOPIC_TAU_F):  # stand in for the mixer's subscriptions
+            Inbox(p.node, JointState, topic)
+            p.node.create_publisher(JointState, topic, m.QOS)
+        cmd = p.node.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)
+        p.spin_until(lambda: len(js[0].msgs) == 1 and len(wrench.msgs) == 1, TIMEOUT, "the first state")
+        first = js[0].msgs[0]
+        assert m.stamp_ns(first) == 0 and list(first.position) == ref.q.tolist()
+        assert m.force_vector(wrench.msgs[0]).tolist() == ref.measure().f.tolist()
+        cmd.publish(m.torque(5 * DT_NS, NAMES, np.array([9.0, 9.0])))  # not the current stamp: ignored
+        p.spin_for(QUIET)
+        assert len(js[0].msgs) == 1
+        for k in range(steps):
+            tau = np.array([1.0 + k, -2.0])
+            cmd.publish(m.torque(k * DT_NS, NAMES, tau))
+            ref.advance(tau)
+            if k + 1 < steps:
+                p.spin_until(lambda: len(js[0].msgs) == k + 2, TIMEOUT, f"state {k + 1}")
+                s = js[0].msgs[k + 1]
+                assert m.stamp_ns(s) == (k + 1) * DT_NS
+                assert list(s.position) == ref.q.tolist() and list(s.velocity) == ref.dq.tolist()
+                assert list(s.effort) == tau.tolist()
+        p.spin_until(lambda: procs[0].poll() is not None, TIMEOUT, "the sim to exit at the end of the run")
+        assert procs[0].returncode == 0
