@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from hybrid_force_control.config import Scenario, load_scenario
+from hybrid_force_control.config import Scenario, load_scenario, parse_overrides
 from hybrid_force_control.engine import run, signals
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.graph import run_graph
@@ -75,7 +75,8 @@ def default_bag(config: str) -> Path:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.config)
+    overrides = parse_overrides(args.set)
+    scenario = load_scenario(args.config, overrides)
     if args.duration is not None:
         scenario = dataclasses.replace(scenario, sim=dataclasses.replace(scenario.sim, duration=args.duration))
     label = Path(args.config).stem
@@ -90,14 +91,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         bag = bag or default_bag(args.config)
         bar = Progress(label, scenario.sim.duration) if show_progress else None
-        result = run_graph(args.config, bag, args.mode, args.duration, progress=(lambda t: bar.at(t)) if bar else None)
+        ros_overrides = {node: [f"{k}:={v!r}" if isinstance(v, str) else f"{k}:={json.dumps(v)}" for k, v in values.items()] for node, values in overrides.items()}
+        result = run_graph(args.config, bag, args.mode, args.duration, progress=(lambda t: bar.at(t)) if bar else None, overrides=ros_overrides)
         if bar:
             bar.at(scenario.sim.duration)
         sig = signals_from_bag(bag, scenario)
         m = {**identify(scenario), **compute(sig)}
         steps = len(sig.t)
         print(f"{label}: {args.mode} graph run, {steps} of {scenario.sim.steps} steps in {result.wall_s:.1f} s wall; bag {bag}", file=sys.stderr)
-        if steps != scenario.sim.steps:
+        if args.mode == "lockstep" and steps != scenario.sim.steps:
             print(f"hfc: the bag holds {steps} complete steps, expected {scenario.sim.steps}", file=sys.stderr)
             return 1
     if args.json:
@@ -117,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace the bag if it exists")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="graph run pacing")
     p.add_argument("--duration", type=float, help="simulated seconds, instead of the config's")
+    p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="override one parameter of one node (repeatable), e.g. sim_node.dt=0.005")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=cmd_run)
     return parser

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import yaml
 
@@ -141,10 +141,29 @@ def scenario_from_parameters(params: Mapping[str, Mapping[str, Any]]) -> Scenari
     )
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario parameter file."""
+def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """{node: {parameter: value}} from 'node.parameter=value' strings; values are YAML, as for -p."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        node, dot, name = key.partition(".")
+        if not sep or not dot or not name:
+            raise ConfigError(f"--set {item!r}: expected node.parameter=value, e.g. sim_node.dt=0.005")
+        if node not in NODE_PARAMS:
+            raise ConfigError(f"--set {item!r}: unknown node '{node}' (known: {', '.join(NODE_PARAMS)})")
+        if name not in node_parameter_names(node):
+            raise ConfigError(f"--set {item!r}: {node} has no parameter '{name}'")
+        out.setdefault(node, {})[name] = yaml.safe_load(text)
+    return out
+
+
+def load_scenario(path: str | Path, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Scenario:
+    """Read and validate a scenario parameter file, with per-node overrides on top."""
     try:
-        return scenario_from_parameters(read_parameter_file(path))
+        params = read_parameter_file(path)
+        for node, values in (overrides or {}).items():
+            params[node].update(values)
+        return scenario_from_parameters(params)
     except ConfigError as exc:
         msg = str(exc)
         raise ConfigError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from exc

@@ -101,14 +101,17 @@ def run_graph(
     mode: str = "lockstep",
     duration: float | None = None,
     progress: Callable[[float], None] | None = None,
+    overrides: dict[str, list[str]] | None = None,
 ) -> GraphRun:
     """Run the scenario file through the graph, recording every topic to `bag`.
 
-    progress(t) is called with the sim time in seconds as /clock advances.
+    progress(t) is called with the sim time in seconds as /clock advances. overrides holds
+    extra `key:=value` parameter assignments per node.
     Raises ConfigError if the sim does not finish cleanly; the node logs say why.
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
     from rosgraph_msgs.msg import Clock
 
     from hybrid_force_control.messages import QOS, TOPIC_CLOCK
@@ -120,11 +123,13 @@ def run_graph(
     logs.mkdir(parents=True, exist_ok=True)
     result = GraphRun(bag=bag, logs=logs)
     started = time.monotonic()
-    sim_overrides = [f"mode:={mode}", "extra_subscribers:=1"]
+    overrides = overrides or {}
+    sim_overrides = [*overrides.get("sim_node", []), f"mode:={mode}", "extra_subscribers:=1"]
     if duration is not None:
         sim_overrides.append(f"duration:={float(duration)!r}")
     context = rclpy.Context()
-    rclpy.init(context=context)
+    # No rclpy signal handlers here: Ctrl-C must raise KeyboardInterrupt so the nodes get stopped.
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:
         monitor = rclpy.create_node("hfc_run_monitor", context=context)
         if progress is not None:
@@ -132,9 +137,9 @@ def run_graph(
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(monitor)
         with Graph(config, logs) as graph:
-            graph.start("mcap_recorder", [f"bag_path:={bag}"])
+            graph.start("mcap_recorder", [*overrides.get("mcap_recorder", []), f"bag_path:={bag}"])
             for name in ("position_controller", "force_controller", "torque_mixer"):
-                graph.start(name)
+                graph.start(name, overrides.get(name, []))
             sim = graph.start("sim_node", sim_overrides)
             while sim.poll() is None:
                 executor.spin_once(timeout_sec=0.1)

@@ -20,6 +20,8 @@ import time
 from typing import Any
 
 import rclpy
+from rclpy.clock import Clock as RclClock
+from rclpy.clock import ClockType
 from rclpy.event_handler import QoSMessageLostInfo, SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -64,7 +66,8 @@ class McapRecorder(Node):
         self.last_message_at = time.monotonic()
         self.get_logger().info(f"recording to {self.writer.path} ({self.writer.file_path.name})")
         self.discover()
-        self._timer = self.create_timer(period, self.discover)
+        # A steady clock: under use_sim_time a ROS-time timer would wait for /clock, i.e. for the sim.
+        self._timer = self.create_timer(period, self.discover, clock=RclClock(clock_type=ClockType.STEADY_TIME))
 
     def discover(self) -> list[str]:
         """Subscribe to every new topic that has a publisher; return the new topic names."""

@@ -16,7 +16,7 @@ from typing import Any, Callable, Sequence
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import ParameterUninitializedException
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -70,15 +70,24 @@ class NodeParameters:
         self.node = node
         self.node_name = node_name
         self.classes = NODE_PARAMS[node_name]
-        for path in params_files(sys.argv):
-            read_parameter_file(path)  # raises ConfigError naming the bad key or value
+        for path in params_files(sys.argv):  # the offline engine's rules, before rclpy's own
+            values = read_parameter_file(path)[node_name]
+            core = {k: v for k, v in values.items() if k not in ROS_BUILTIN}
+            try:
+                for cls in self.classes:
+                    build_node_config(node_name, cls, core)
+            except ConfigError as exc:
+                raise ConfigError(f"{path}: {exc}") from exc
         for cls in self.classes:
             for f in dataclasses.fields(cls):
                 if f.default == ():
                     default = Parameter.Type.STRING_ARRAY  # rclpy cannot infer the type of []
                 else:
                     default = list(f.default) if isinstance(f.default, tuple) else f.default
-                node.declare_parameter(f.name, default, descriptor(f))
+                try:
+                    node.declare_parameter(f.name, default, descriptor(f))
+                except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+                    raise ConfigError(str(exc).replace("\n", " ")) from exc  # e.g. a bad -p value
         known = node_parameter_names(node_name)
         unknown = sorted(set(node._parameter_overrides) - known - _all_names())
         if unknown:

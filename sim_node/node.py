@@ -131,7 +131,12 @@ class SimNode(Node):
         """Integrate the current step under tau, then publish the next state or finish."""
         if self.params.take_pending() is not None:
             self.sim.plant = self.plant_from_params()
-        self.sim.advance(tau)
+        try:
+            self.sim.advance(tau)
+        except ValueError as exc:
+            self.get_logger().error(f"stopping the run: {exc}")
+            self.done.set_result(1)
+            return
         if self.sim.k >= self.sim.sim.steps:
             self.finish()
         else:
@@ -142,6 +147,9 @@ class SimNode(Node):
             return
         t_ns = m.stamp_ns(msg)
         tau = m.effort(msg)
+        if tau.shape != (2,) or not np.all(np.isfinite(tau)):
+            self.get_logger().warn(f"ignoring a command that is not two finite torques: {list(msg.effort)}", throttle_duration_sec=1.0)
+            return
         if self.node_params.mode == "realtime":
             self.latest = (t_ns, tau)
         elif self.running and t_ns == self.sim.t_ns:

@@ -85,10 +85,17 @@ class Simulator:
         return Measurement(self.t_ns, self.q, self.dq, r, f, self.tau)
 
     def advance(self, tau: np.ndarray) -> None:
-        """Integrate one period under tau (2,), N m, held constant."""
+        """Integrate one period under tau (2,), N m, held constant.
+
+        Raises ValueError, leaving the state as it was, for a non-finite torque or a step
+        whose result is not finite.
+        """
         if not np.all(np.isfinite(tau)):
             raise ValueError(f"refusing to integrate a non-finite torque {tau.tolist()}")
         tau = np.asarray(tau, dtype=float)
-        self.q, self.dq = step(self.plant, self.q, self.dq, tau, ns_to_s(self.t_ns), ns_to_s(self.dt_ns), self.sim.substeps)
+        q, dq = step(self.plant, self.q, self.dq, tau, ns_to_s(self.t_ns), ns_to_s(self.dt_ns), self.sim.substeps)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+            raise ValueError(f"the plant diverged in the step from t = {ns_to_s(self.t_ns):.6f} s under tau = {tau.tolist()}")
+        self.q, self.dq = q, dq
         self.tau = tau
         self.k += 1

@@ -1,0 +1,186 @@
+"""The whole graph as separate processes, the way a user runs it (`hfc run`), on an isolated domain.
+
+One lockstep run of each paper config is recorded (module fixture); the tests read the bags.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from hybrid_force_control import messages as m
+from hybrid_force_control.bag import BagReader, decode
+from hybrid_force_control.config import load_scenario
+from hybrid_force_control.graph import NODES, PACKAGE, executable, ros_environment
+from hybrid_force_control.metrics import compute
+from hybrid_force_control.runbag import signals_from_bag
+from rosutil import CONFIG
+
+pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
+
+HFC = [sys.executable, "-m", "hybrid_force_control.cli"]
+RUN_TIMEOUT = 600  # s, for a 10 s lockstep run on a slow, shared machine
+GRAPH_TOPICS = {
+    m.TOPIC_CLOCK: "rosgraph_msgs/msg/Clock",
+    m.TOPIC_JOINT_STATES: "sensor_msgs/msg/JointState",
+    m.TOPIC_WRENCH: "geometry_msgs/msg/WrenchStamped",
+    m.TOPIC_EE_POSE: "geometry_msgs/msg/PoseStamped",
+    m.TOPIC_TAU_P: "sensor_msgs/msg/JointState",
+    m.TOPIC_TAU_F: "sensor_msgs/msg/JointState",
+    m.TOPIC_FORCE_STATE: "sensor_msgs/msg/JointState",
+    m.TOPIC_COMMAND: "sensor_msgs/msg/JointState",
+}
+PAPER = {"pd": CONFIG / "paper_pd.yaml", "rbfln_hji": CONFIG / "paper_rbfln_hji.yaml"}
+
+
+def hfc(*args: str, timeout: float = RUN_TIMEOUT) -> subprocess.CompletedProcess:
+    return subprocess.run([*HFC, *args], capture_output=True, text=True, timeout=timeout, env=ros_environment())
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> dict[str, dict]:
+    """{controller: {bag, offline_bag, metrics}} for one lockstep graph run and one offline run per paper config."""
+    out = {}
+    root = tmp_path_factory.mktemp("graph")
+    for controller, config in PAPER.items():
+        bag, offline = root / f"{controller}_graph", root / f"{controller}_offline"
+        graph = hfc("run", str(config), "--bag", str(bag), "--json")
+        assert graph.returncode == 0, graph.stderr
+        off = hfc("run", str(config), "--offline", "--bag", str(offline), "--json")
+        assert off.returncode == 0, off.stderr
+        out[controller] = {"bag": bag, "offline_bag": offline, "metrics": json.loads(graph.stdout), "offline": json.loads(off.stdout)}
+    return out
+
+
+def by_topic(bag: Path) -> dict[str, list]:
+    msgs: dict[str, list] = {}
+    for rec in BagReader(bag).messages():
+        msgs.setdefault(rec.topic, []).append(decode(rec))
+    return msgs
+
+
+def test_paper_outcome_from_the_recorded_bags(recorded):
+    """From the graph's bags: both laws hold 5 N, RBFLN-HJI settles faster, overshoots less, has lower IAE and x error."""
+    pd, nn = (recorded[c]["metrics"] for c in ("pd", "rbfln_hji"))
+    for r in (pd, nn):
+        assert r["final_force_error_N"] < 0.1
+        assert r["y_rms_error_m"] < 0.005
+    assert nn["settling_time_s"] < pd["settling_time_s"]
+    assert nn["overshoot_pct"] < pd["overshoot_pct"]
+    assert nn["iae"] < pd["iae"]
+    assert nn["x_rms_error_m"] < pd["x_rms_error_m"]
+    # hfc's table is the metrics recomputed from the bag, not from the offline engine.
+    sc = load_scenario(PAPER["rbfln_hji"])
+    recomputed = compute(signals_from_bag(recorded["rbfln_hji"]["bag"], sc))
+    assert all(nn[k] == v for k, v in recomputed.items())
+
+
+def test_lockstep_bag_equals_offline_bag_sample_for_sample(recorded):
+    """Every message of every graph topic in the lockstep bag equals the offline engine's, field by field, bit for bit."""
+    for controller in PAPER:
+        graph, offline = by_topic(recorded[controller]["bag"]), by_topic(recorded[controller]["offline_bag"])
+        assert set(offline) == set(GRAPH_TOPICS)
+        for topic, expected in offline.items():
+            got = graph[topic]
+            assert len(got) == len(expected) == 10_000, topic
+            mismatch = [i for i, (a, b) in enumerate(zip(got, expected)) if a != b]
+            assert mismatch == [], f"{controller} {topic}: first differing sample {mismatch[:1]}"
+        assert recorded[controller]["metrics"] == recorded[controller]["offline"]
+
+
+def test_recorded_bag_read_by_an_independent_reader(recorded):
+    """mcap-ros2-support, with no rclpy, decodes every topic with the stored schemas; types and counts as recorded."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    bag = recorded["rbfln_hji"]["bag"]
+    counts: dict[str, int] = {}
+    types: dict[str, str] = {}
+    stamps = []
+    for msg in read_ros2_messages(str(next(bag.glob("*.mcap")))):
+        counts[msg.channel.topic] = counts.get(msg.channel.topic, 0) + 1
+        types[msg.channel.topic] = msg.schema.name
+        if msg.channel.topic == m.TOPIC_JOINT_STATES:
+            stamps.append(msg.ros_msg.header.stamp.sec * 10**9 + msg.ros_msg.header.stamp.nanosec)
+    for topic, type_name in GRAPH_TOPICS.items():
+        assert types[topic] == type_name.replace("/msg/", "/msg/")
+        assert counts[topic] == 10_000, topic
+    assert stamps == [k * 1_000_000 for k in range(10_000)]
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    recorded_counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    assert {t: recorded_counts[t] for t in GRAPH_TOPICS} == {t: counts[t] for t in GRAPH_TOPICS}
+    assert meta["storage_identifier"] == "mcap"
+
+
+def test_ros2_run_finds_every_executable():
+    """`ros2 run hybrid_force_control NAME` resolution: the ament index marker and an executable in lib/PACKAGE/."""
+    from ament_index_python.packages import get_package_prefix
+
+    env = ros_environment()
+    os.environ.setdefault("AMENT_PREFIX_PATH", env["AMENT_PREFIX_PATH"])
+    prefix = Path(get_package_prefix(PACKAGE))
+    assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / PACKAGE).is_file()
+    assert (prefix / "share" / PACKAGE / "package.xml").is_file()
+    assert (prefix / "share" / PACKAGE / "config" / "paper_rbfln_hji.yaml").is_file()
+    for name in (*NODES, "hfc"):
+        path = executable(name)
+        assert path == prefix / "lib" / PACKAGE / name and os.access(path, os.X_OK)
+    help_text = subprocess.run([str(executable("hfc")), "--help"], capture_output=True, text=True, env=env, timeout=60)
+    assert help_text.returncode == 0 and "run" in help_text.stdout
+
+
+def node_pids(bag: Path) -> list[int]:
+    """Processes still running whose command line names this bag (the recorder's) or the config."""
+    out = subprocess.run(["pgrep", "-f", str(bag)], capture_output=True, text=True)
+    return [int(p) for p in out.stdout.split()]
+
+
+def test_sigint_stops_every_node_and_leaves_a_readable_bag(tmp_path):
+    """SIGINT to `hfc run` mid-run: all node processes exit, and the bag is finalized and readable."""
+    bag = tmp_path / "interrupted"
+    proc = subprocess.Popen([*HFC, "run", str(PAPER["pd"]), "--bag", str(bag)], env=ros_environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        log = tmp_path / "interrupted.logs" / "sim_node.log"
+        end = time.monotonic() + 120
+        while not (log.exists() and "graph connected" in log.read_text()):
+            assert time.monotonic() < end, "the graph did not start"
+            assert proc.poll() is None, proc.stderr.read()
+            time.sleep(0.1)
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    assert node_pids(bag) == []
+    states = [r for r in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]
+    assert 0 < len(states) < 10_000
+    assert [m.stamp_ns(decode(r)) for r in states] == [k * 1_000_000 for k in range(len(states))]
+
+
+def test_realtime_mode_runs_on_the_wall_clock(tmp_path):
+    """Real time: the sim steps on its timer under the latest command (zero-order hold) and reports misses and age.
+
+    At 100 Hz, starting on the path: the graph keeps up with that rate on this 2-core machine
+    (at 1 kHz it does not yet; see README, "Real-time mode").
+    """
+    bag = tmp_path / "rt"
+    r = hfc("run", str(PAPER["pd"]), "--bag", str(bag), "--mode", "realtime", "--duration", "2.0",
+            "--set", "sim_node.dt=0.01", "--set", "sim_node.start_y=0.5", "--json")
+    assert r.returncode == 0, r.stderr
+    log = (tmp_path / "rt.logs" / "sim_node.log").read_text()
+    assert "realtime run of 2.0 s at dt = 0.01 s" in log and "deadline misses:" in log and "command age p50" in log
+    msgs = by_topic(bag)
+    assert [m.stamp_ns(s) for s in msgs[m.TOPIC_JOINT_STATES]] == [k * 10_000_000 for k in range(200)]
+    # Zero-order hold: each state's effort is one of the commands the mixer sent, or zero before the first.
+    sent = {tuple(c.effort) for c in msgs[m.TOPIC_COMMAND]} | {(0.0, 0.0)}
+    assert all(tuple(s.effort) in sent for s in msgs[m.TOPIC_JOINT_STATES])
+    assert json.loads(r.stdout)["final_force_error_N"] < 0.5
