@@ -6,7 +6,7 @@
     joint_names: [joint1, joint2]
     f_d: 5.0                 # N, paper
     wall_x: 1.6              # m, paper
-    wall_stiffness: 100.0    # N/m, README "Stiffness"; the sim's true value and the controllers' nominal one
+    wall_stiffness: 75.0     # N/m, README "Stiffness"; the sim's true value and the controllers' nominal one
 
 sim_node:
   ros__parameters:

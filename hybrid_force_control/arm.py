@@ -128,6 +128,17 @@ def inverse_kinematics(p: ArmParams, r: np.ndarray, elbow: str = "up") -> np.nda
     return vec2(q1, q2)
 
 
+def clamp_to_reach(p: ArmParams, r: np.ndarray, margin: float = 1e-3) -> np.ndarray:
+    """r : (2,), m, moved radially into the annulus |l1 - l2| + margin <= |r| <= l1 + l2 - margin."""
+    radius = float(np.hypot(r[0], r[1]))
+    lo, hi = abs(p.l1 - p.l2) + margin, p.l1 + p.l2 - margin
+    if lo <= radius <= hi:
+        return r
+    if radius == 0.0:
+        return np.array([lo, 0.0])
+    return r * (min(max(radius, lo), hi) / radius)
+
+
 def solve2(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """x = A^-1 b for A : (..., 2, 2), b : (..., 2), by Cramer's rule (exact, no LAPACK call)."""
     a, bb, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 0], A[..., 1, 1]

@@ -10,11 +10,15 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+
+from hybrid_force_control.analysis import force_loop_poles, normal_mass
 from hybrid_force_control.config import Scenario, load_scenario, parse_overrides
 from hybrid_force_control.engine import run, signals
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.graph import run_graph
 from hybrid_force_control.params import ConfigError
+from sim_node.simulator import PlantDiverged
 from hybrid_force_control.runbag import signals_from_bag, write_run_bag
 
 
@@ -109,6 +113,49 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    overrides = parse_overrides(args.set)
+    rows = [scenario_metrics(load_scenario(c, overrides), Path(c).stem, progress=sys.stderr.isatty()) for c in args.configs]
+    print(format_table(rows, [Path(c).stem for c in args.configs]))
+    return 0
+
+
+def cmd_stiffness(args: argparse.Namespace) -> int:
+    """Sweep the wall stiffness (the sim's true value and the controllers' nominal one together)."""
+    header = ["k_e N/m", "x_d m", "final |r| m", "final q2 rad", "m_r kg"]
+    per_law = ["zeta (lin.)", "settling s", "overshoot %", "IAE N s", "final |e_f| N"]
+    labels = [Path(c).stem for c in args.configs]
+    header += [f"{h} {label}" for label in labels for h in per_law]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for k_e in args.values:
+        cells: list[str] = []
+        for i, config in enumerate(args.configs):
+            set_k = {node: {"wall_stiffness": k_e} for node in ("sim_node", "position_controller", "force_controller")}
+            scenario = load_scenario(config, set_k)
+            contact = scenario.plant.contact
+            x_d = contact.wall_x + scenario.force.f_d / contact.wall_stiffness
+            m_r = normal_mass(scenario.force_arm, np.array([x_d, scenario.position.y_d0 + scenario.position.y_d_rate * scenario.sim.duration]), scenario.sim.elbow)
+            _, zeta = force_loop_poles(scenario.force, k_e, m_r)
+            try:
+                result = run(scenario, progress=Progress(f"{labels[i]} k_e={k_e:g}", scenario.sim.duration) if sys.stderr.isatty() else None)
+            except PlantDiverged as exc:
+                if i == 0:
+                    cells += [f"{k_e:g}", f"{x_d:.3f}", "-", "-", f"{m_r:.2f}"]
+                cells += [f"{zeta:.2f}", f"diverged at {exc.t:.2f} s", "-", "-", "-"]
+                continue
+            m = compute(signals(result, scenario))
+            if i == 0:
+                cells += [f"{k_e:g}", f"{x_d:.3f}", f"{np.hypot(*result.r[-1]):.3f}", f"{result.q[-1, 1]:.3f}", f"{m_r:.2f}"]
+            cells += [f"{zeta:.2f}"] + [_cell(m[k]) for k in ("settling_time_s", "overshoot_pct", "iae", "final_force_error_N")]
+        lines.append("| " + " | ".join(cells) + " |")
+    print("\n".join(lines))
+    return 0
+
+
+def _cell(v) -> str:
+    return "-" if v is None else f"{v:.3g}"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hfc", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -122,6 +169,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="override one parameter of one node (repeatable), e.g. sim_node.dt=0.005")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=cmd_run)
+    p = sub.add_parser("compare", help="run scenarios offline and print their metrics side by side (Markdown)")
+    p.add_argument("configs", nargs="+", help="scenario files")
+    p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="override one parameter in every scenario")
+    p.set_defaults(func=cmd_compare)
+    p = sub.add_parser("stiffness", help="sweep the wall stiffness k_e offline: linearised damping and simulated metrics")
+    p.add_argument("configs", nargs="+", help="scenario files, e.g. the PD and the RBFLN-HJI paper configs")
+    p.add_argument("--values", type=lambda v: [float(x) for x in v.split(",")], default=[50.0, 75.0, 100.0, 150.0, 200.0], help="comma-separated k_e values, N/m")
+    p.set_defaults(func=cmd_stiffness)
     return parser
 
 
@@ -132,6 +187,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"hfc: {exc}", file=sys.stderr)
         return 2
+    except PlantDiverged as exc:
+        print(f"hfc: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("hfc: interrupted", file=sys.stderr)
         return 130

@@ -62,7 +62,7 @@ class ForceConfig:
     controller: str = param("rbfln_hji", "force law: pd (baseline) or rbfln_hji (3.7)", choices=("pd", "rbfln_hji"), read_only=True)
     learning_law: str = param("paper", "paper: (3.6) as printed; adaptive: error-driven with sigma-modification", choices=("paper", "adaptive"), read_only=True)
     f_d: float = param(5.0, "desired contact force (paper, Section 4), N", 0.0, 1e4)
-    wall_stiffness: float = param(100.0, "nominal environment stiffness k_e = G_e, N/m", 1.0, 1e7)
+    wall_stiffness: float = param(75.0, "nominal environment stiffness k_e = G_e, N/m", 1.0, 1e7)
     pd_p: float = param(57.0, "force PD proportional gain P (paper, Section 4)", 0.0, 1e6)
     pd_d: float = param(1.3, "force PD derivative gain D (paper, Section 4), s", 0.0, 1e6)
     alpha: float = param(18.1, "alpha in x2 = de_f + alpha e_f (paper, Section 4), 1/s", 1e-9, 1e6)

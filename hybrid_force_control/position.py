@@ -2,20 +2,22 @@
 
     tau_p = J^T S_p J^-T (-K_p e_p - K_v de_p),    e_p = q - q_d,  de_p = dq - dq_d    (2.2), (2.3)
 
-with q_d = IK(r_d(t)), dq_d = J(q_d)^-1 dr_d(t) and the desired tool path
+with q_d = IK(r_d), dq_d = J(q_d)^-1 dr_d and the paper's path along the wall
 
-    r_d(t) = [x_d, y_d0 + v_y t],   x_d = wall_x + f_d / k_e       (paper: y_d = 0.007 t + 0.5)
+    y_d(t) = y_d0 + v_y t          (paper: y_d = 0.007 t + 0.5)
 
 Why the split. (2.2) alone is a joint-space spring towards q_d; along the wall normal it
 would fight the force loop, which wants the tool wherever the wall force equals f_d. Two
-things keep them apart, both documented in the README:
+things keep them apart (README, "Hybrid split"):
+- The desired point keeps the tool's measured normal coordinate: r_d = [x, y_d(t)],
+  dr_d = [dx, dy_d], so the joint error e_p carries no normal-axis error at all.
 - S_p = diag(0, 1) is the Raibert-Craig selection matrix in Cartesian space: the PD torque is
   mapped to the Cartesian force it exerts, J^-T tau, its normal (x) component is dropped, and
-  the rest is mapped back with J^T. The normal axis belongs to the force loop alone.
-- x_d is consistent with the force task: it is the position where the nominal wall model
-  gives f_d, so q_d does not pull the arm off the force set point through the coupling of
-  the joint errors.
-With `selection: false` the node applies (2.2) literally, for comparison.
+  the rest is mapped back with J^T. A y error would otherwise push along x too, since
+  J^-T K_p J^-1 is not diagonal.
+The normal axis belongs to the force loop alone. With `selection: false` the node applies
+(2.2) literally towards r_d = [x_d, y_d(t)], x_d = wall_x + f_d / k_e being where the nominal
+wall gives f_d, for comparison.
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hybrid_force_control.arm import ArmParams, inverse_kinematics, jacobian, solve2
+from hybrid_force_control.arm import ArmParams, clamp_to_reach, forward_kinematics, inverse_kinematics, jacobian, solve2
 from hybrid_force_control.params import ConfigError, param
 
 
@@ -38,7 +40,7 @@ class PositionConfig:
     y_d_rate: float = param(0.007, "desired speed along the wall (paper, Section 4), m/s", -10.0, 10.0)
     f_d: float = param(5.0, "desired contact force (paper, Section 4), N", 0.0, 1e4)
     wall_x: float = param(1.6, "wall position along x (paper, Section 4), m", 0.0, 10.0, read_only=True)
-    wall_stiffness: float = param(100.0, "nominal environment stiffness k_e used for x_d, N/m", 1.0, 1e7)
+    wall_stiffness: float = param(75.0, "nominal environment stiffness k_e used for x_d, N/m", 1.0, 1e7)
     l1: float = param(1.0, "nominal length of link 1 (Liu 2013), m", 1e-3, 10.0, read_only=True)
     l2: float = param(0.8, "nominal length of link 2 (Liu 2013), m", 1e-3, 10.0, read_only=True)
     elbow: str = param("up", "inverse-kinematics branch: up (q2 <= 0) or down", choices=("up", "down"), read_only=True)
@@ -67,6 +69,10 @@ class PositionController:
     def step(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """tau_p : (2,), N m, for time t (s), joint angles q (2,) rad and rates dq (2,) rad/s."""
         r_d, dr_d = self.desired(t)
+        if self.config.selection:  # the normal axis is the force loop's: no x error for the PD
+            J = jacobian(self.arm, q)
+            r_d = clamp_to_reach(self.arm, np.array([forward_kinematics(self.arm, q)[0], r_d[1]]))
+            dr_d = np.array([float(J[0] @ dq), dr_d[1]])
         q_d = inverse_kinematics(self.arm, r_d, self.config.elbow)
         dq_d = solve2(jacobian(self.arm, q_d), dr_d)
         tau = -self.kp * (q - q_d) - self.kv * (dq - dq_d)  # (2.2)

@@ -26,7 +26,7 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.ros_params import NodeParameters, run_node
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
-from sim_node.simulator import SimNodeParams, SimParams, Simulator
+from sim_node.simulator import PlantDiverged, SimNodeParams, SimParams, Simulator
 
 # Subscribers each topic needs from the controllers and mixer before the first step.
 CONTROLLER_SUBSCRIBERS = {
@@ -133,7 +133,7 @@ class SimNode(Node):
             self.sim.plant = self.plant_from_params()
         try:
             self.sim.advance(tau)
-        except ValueError as exc:
+        except PlantDiverged as exc:
             self.get_logger().error(f"stopping the run: {exc}")
             self.done.set_result(1)
             return

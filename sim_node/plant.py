@@ -36,7 +36,7 @@ class ContactParams:
 
     contact_model: str = param("linear", "linear: (2.6) at all times; unilateral: one-sided spring-damper", choices=("linear", "unilateral"), read_only=True)
     wall_x: float = param(1.6, "wall position along x (paper, Section 4), m", 0.0, 10.0, read_only=True)
-    wall_stiffness: float = param(100.0, "environment stiffness k_e (not in the paper; chosen in README 'Stiffness'), N/m", 1.0, 1e7)
+    wall_stiffness: float = param(75.0, "environment stiffness k_e (not in the paper; chosen in README 'Stiffness'), N/m", 1.0, 1e7)
     wall_damping: float = param(0.0, "contact damping b_e, unilateral model only, N s/m", 0.0, 1e5)
     wall_friction: float = param(0.0, "tangential Coulomb friction coefficient mu on the wall", 0.0, 2.0)
     friction_velocity: float = param(0.01, "velocity that smooths the wall's Coulomb friction, m/s", 1e-6, 1.0)

@@ -15,6 +15,14 @@ from hybrid_force_control.timebase import ns_to_s
 from sim_node.plant import Plant, measure, step
 
 
+class PlantDiverged(ValueError):
+    """The plant cannot be integrated on: a non-finite torque or a non-finite result."""
+
+    def __init__(self, message: str, t: float) -> None:
+        super().__init__(message)
+        self.t = t  # s, start of the step that failed
+
+
 @dataclass(frozen=True)
 class SimParams:
     """Time base and initial condition of a run."""
@@ -87,15 +95,15 @@ class Simulator:
     def advance(self, tau: np.ndarray) -> None:
         """Integrate one period under tau (2,), N m, held constant.
 
-        Raises ValueError, leaving the state as it was, for a non-finite torque or a step
+        Raises PlantDiverged, leaving the state as it was, for a non-finite torque or a step
         whose result is not finite.
         """
         if not np.all(np.isfinite(tau)):
-            raise ValueError(f"refusing to integrate a non-finite torque {tau.tolist()}")
+            raise PlantDiverged(f"refusing to integrate a non-finite torque {np.asarray(tau).tolist()}", ns_to_s(self.t_ns))
         tau = np.asarray(tau, dtype=float)
         q, dq = step(self.plant, self.q, self.dq, tau, ns_to_s(self.t_ns), ns_to_s(self.dt_ns), self.sim.substeps)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-            raise ValueError(f"the plant diverged in the step from t = {ns_to_s(self.t_ns):.6f} s under tau = {tau.tolist()}")
+            raise PlantDiverged(f"the plant diverged in the step from t = {ns_to_s(self.t_ns):.6f} s under tau = {tau.tolist()}", ns_to_s(self.t_ns))
         self.q, self.dq = q, dq
         self.tau = tau
         self.k += 1

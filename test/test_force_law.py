@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from hybrid_force_control.arm import ArmParams, cartesian_dynamics, inverse_kinematics, jacobian
+from hybrid_force_control.arm import ArmParams, cartesian_dynamics, clamp_to_reach, forward_kinematics, inverse_kinematics, jacobian
 from hybrid_force_control.force import ForceConfig, ForceController
 from hybrid_force_control.params import ConfigError, build
 from hybrid_force_control.position import PositionConfig, PositionController
@@ -163,24 +163,32 @@ _q = _prng.uniform(-np.pi, np.pi, (40, 2))
 POSITION_STATES = [(q, dq) for q, dq in zip(_q[np.abs(np.sin(_q[:, 1])) > 0.3][:8], _prng.uniform(-2.0, 2.0, (8, 2)))]
 
 
-def pd_2_2(cfg: PositionConfig, t: float, q, dq) -> np.ndarray:
-    """(2.2)-(2.3) by hand: q_d = IK(r_d(t)), dq_d = J(q_d)^-1 dr_d(t)."""
+def pd_2_2(cfg: PositionConfig, t: float, q, dq, keep_measured_x: bool = False) -> np.ndarray:
+    """(2.2)-(2.3) by hand: q_d = IK(r_d), dq_d = J(q_d)^-1 dr_d.
+
+    r_d = [x_d, y_d(t)], or with keep_measured_x the tool's own x and x rate in place of x_d and 0.
+    """
     arm = ArmParams(l1=cfg.l1, l2=cfg.l2)
     r_d = np.array([cfg.wall_x + cfg.f_d / cfg.wall_stiffness, cfg.y_d0 + cfg.y_d_rate * t])
+    dr_d = np.array([0.0, cfg.y_d_rate])
+    if keep_measured_x:  # moved into reach, as the controller does, when [x, y_d] is beyond l1 + l2
+        r_d[0] = forward_kinematics(arm, np.asarray(q))[0]
+        r_d = clamp_to_reach(arm, r_d)
+        dr_d[0] = (jacobian(arm, np.asarray(q)) @ np.asarray(dq))[0]
     q_d = inverse_kinematics(arm, r_d, cfg.elbow)
-    dq_d = np.linalg.solve(jacobian(arm, q_d), np.array([0.0, cfg.y_d_rate]))
+    dq_d = np.linalg.solve(jacobian(arm, q_d), dr_d)
     return -np.asarray(cfg.kp) * (q - q_d) - np.asarray(cfg.kv) * (dq - dq_d)
 
 
 @pytest.mark.parametrize("t", POSITION_T)
 @pytest.mark.parametrize("q, dq", POSITION_STATES)
 def test_position_selection_leaves_normal_axis_to_force_loop(t, q, dq):
-    """With selection on, the Cartesian force J^-T tau_p has no x component; its y component is that of (2.2)."""
+    """With selection on, J^-T tau_p has no x component; its y component is that of (2.2) towards [x, y_d(t)]."""
     cfg = PositionConfig()
     tau_p = PositionController(cfg).step(t, q, dq)
     J = jacobian(ArmParams(l1=cfg.l1, l2=cfg.l2), q)
     F_p = np.linalg.solve(J.T, tau_p)
-    F_pd = np.linalg.solve(J.T, pd_2_2(cfg, t, q, dq))
+    F_pd = np.linalg.solve(J.T, pd_2_2(cfg, t, q, dq, keep_measured_x=True))
     assert abs(F_p[0]) <= 1e-9 * max(1.0, np.abs(F_pd).max())
     assert F_p[1] == pytest.approx(F_pd[1], rel=1e-9)
 
@@ -195,9 +203,9 @@ def test_position_without_selection_is_2_2_literally(t, q, dq):
 
 @pytest.mark.parametrize("t", POSITION_T)
 def test_desired_path_is_the_papers(t):
-    """r_d(t) = [wall_x + f_d / k_e, 0.5 + 0.007 t] and dr_d = [0, 0.007] (paper, Section 4)."""
+    """r_d(t) = [wall_x + f_d / k_e, 0.5 + 0.007 t] (k_e = 75 N/m, README) and dr_d = [0, 0.007] (paper, Section 4)."""
     r_d, dr_d = PositionController(PositionConfig()).desired(t)
-    np.testing.assert_allclose(r_d, [1.6 + 5.0 / 100.0, 0.5 + 0.007 * t], rtol=1e-15)
+    np.testing.assert_allclose(r_d, [1.6 + 5.0 / 75.0, 0.5 + 0.007 * t], rtol=1e-15)
     np.testing.assert_array_equal(dr_d, [0.0, 0.007])
 
 
@@ -212,3 +220,13 @@ def test_position_torque_vanishes_on_the_desired_path():
         q_d = inverse_kinematics(arm, r_d, cfg.elbow)
         dq_d = np.linalg.solve(jacobian(arm, q_d), dr_d)
         np.testing.assert_allclose(ctrl.step(t, q_d, dq_d), 0.0, atol=1e-9)
+
+
+def test_position_target_out_of_reach_is_clamped_not_fatal():
+    """A state whose target [x, y_d] lies beyond l1 + l2 still gets a finite torque with no x force."""
+    cfg = PositionConfig()
+    arm = ArmParams(l1=cfg.l1, l2=cfg.l2)
+    q = inverse_kinematics(arm, np.array([1.75, -0.3]), "up")  # x = 1.75 with y_d = 0.5: |r_d| > 1.8
+    tau_p = PositionController(cfg).step(0.0, q, np.zeros(2))
+    assert np.all(np.isfinite(tau_p))
+    assert abs(np.linalg.solve(jacobian(arm, q).T, tau_p)[0]) < 1e-9 * max(1.0, np.abs(tau_p).max())
