@@ -13,8 +13,8 @@ from typing import Sequence
 import numpy as np
 
 from hybrid_force_control.analysis import force_loop_poles, normal_mass
-from hybrid_force_control.config import Scenario, load_scenario, parse_overrides
-from hybrid_force_control.engine import run, signals
+from hybrid_force_control.config import load_scenario, parse_overrides
+from hybrid_force_control.engine import Scenario, run, signals
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.graph import run_graph
 from hybrid_force_control.params import ConfigError

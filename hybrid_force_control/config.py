@@ -14,6 +14,7 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 from hybrid_force_control.arm import ArmParams
+from hybrid_force_control.engine import Scenario
 from hybrid_force_control.force import ForceConfig
 from hybrid_force_control.mixer import MixerConfig
 from hybrid_force_control.params import ConfigError, build, field_names, param
@@ -105,19 +106,6 @@ def read_parameter_file(path: str | Path) -> dict[str, dict[str, Any]]:
         params[node] = {k: v for k, v in shared.items() if k in names}
         params[node].update(blocks.get(node, {}))
     return params
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """Everything one closed-loop run needs, as each node would configure itself."""
-
-    plant: Plant
-    sim: SimParams
-    position: PositionConfig
-    force: ForceConfig
-    force_arm: ArmParams  # the force controller's nominal model
-    ran: RanParams
-    mixer: MixerConfig
 
 
 def scenario_from_parameters(params: Mapping[str, Mapping[str, Any]]) -> Scenario:

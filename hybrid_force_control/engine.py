@@ -11,13 +11,28 @@ from typing import Callable
 
 import numpy as np
 
-from hybrid_force_control.config import Scenario
-from hybrid_force_control.force import ForceController
+from hybrid_force_control.arm import ArmParams
+from hybrid_force_control.force import ForceConfig, ForceController
 from hybrid_force_control.metrics import Signals
-from hybrid_force_control.mixer import mix
-from hybrid_force_control.position import PositionController
+from hybrid_force_control.mixer import MixerConfig, mix
+from hybrid_force_control.position import PositionConfig, PositionController
+from hybrid_force_control.rbfln import RanParams
 from hybrid_force_control.timebase import ns_to_s
-from sim_node.simulator import Simulator
+from sim_node.plant import Plant
+from sim_node.simulator import SimParams, Simulator
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything one closed-loop run needs, as each node would configure itself."""
+
+    plant: Plant
+    sim: SimParams
+    position: PositionConfig
+    force: ForceConfig
+    force_arm: ArmParams  # the force controller's nominal model
+    ran: RanParams
+    mixer: MixerConfig
 
 
 @dataclass

@@ -12,8 +12,7 @@ import numpy as np
 
 from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagReader, BagWriter, decode
-from hybrid_force_control.config import Scenario
-from hybrid_force_control.engine import Run
+from hybrid_force_control.engine import Run, Scenario
 from hybrid_force_control.force import ForceState
 from hybrid_force_control.metrics import Signals
 from hybrid_force_control.position import PositionController

@@ -1,0 +1,121 @@
+"""The offline engine on the paper's experiment: the paper's claims as measured numbers, and hfc's output."""
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hybrid_force_control.config import load_scenario
+from hybrid_force_control.engine import run, signals
+from hybrid_force_control.metrics import compute
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config"
+FORCE_TOLERANCE = 0.1  # N, mean |e_f| over the last second (issue: both laws reach 5 N)
+Y_TRACKING = 0.005  # m, RMS y error for t >= 1 s, the paper's "no obvious difference"
+JSON_KEYS = {"controller", "learning_law", "settling_time_s", "overshoot_pct", "iae", "final_force_error_N", "y_rms_error_m", "x_rms_error_m"}
+
+
+@pytest.fixture(scope="module")
+def results() -> dict[str, tuple]:
+    out = {}
+    for name in ("paper_pd", "paper_rbfln_hji", "paper_rbfln_hji_adaptive", "wall_unilateral_pd", "wall_unilateral_rbfln_hji"):
+        sc = load_scenario(CONFIG / f"{name}.yaml")
+        r = run(sc)
+        out[name] = (sc, r, compute(signals(r, sc)))
+    return out
+
+
+@pytest.mark.parametrize("name", ["paper_pd", "paper_rbfln_hji", "paper_rbfln_hji_adaptive", "wall_unilateral_pd", "wall_unilateral_rbfln_hji"])
+def test_force_reaches_5N_and_y_tracks(results, name):
+    """Every law brings the contact force to f_d = 5 N and tracks y_d = 0.007 t + 0.5 within 5 mm RMS."""
+    m = results[name][2]
+    assert m["final_force_error_N"] < FORCE_TOLERANCE
+    assert m["y_rms_error_m"] < Y_TRACKING
+    assert m["settling_time_s"] is not None
+
+
+@pytest.mark.parametrize("nn", ["paper_rbfln_hji", "paper_rbfln_hji_adaptive"])
+def test_rbfln_hji_beats_the_force_pd_as_the_paper_claims(results, nn):
+    """RBFLN-HJI settles faster, overshoots less, has lower IAE and smaller x error than PD(57, 1.3)."""
+    pd, m = results["paper_pd"][2], results[nn][2]
+    assert m["settling_time_s"] < pd["settling_time_s"]
+    assert m["overshoot_pct"] < pd["overshoot_pct"]
+    assert m["iae"] < pd["iae"]
+    assert m["x_rms_error_m"] < pd["x_rms_error_m"]
+
+
+def test_network_grows_stays_bounded_and_prunes(results):
+    """RAN adds units in the transient, never beyond max_units, and MRAN pruning removes the idle ones."""
+    sc, r, m = results["paper_rbfln_hji"]
+    assert 0 < m["units_max"] <= sc.ran.max_units
+    assert m["units_final"] < m["units_max"]
+
+
+@pytest.mark.parametrize("name", ["paper_pd", "paper_rbfln_hji"])
+def test_pose_stays_clear_of_the_stretched_arm_singularity(results, name):
+    """Over the run |q2| stays above 0.3 rad (det J = l1 l2 sin q2 stays above a third of its maximum)."""
+    r = results[name][1]
+    assert np.min(np.abs(np.sin(r.q[:, 1]))) > np.sin(0.3)
+    assert np.max(np.hypot(r.r[:, 0], r.r[:, 1])) < 1.8 - 0.03
+
+
+def test_unilateral_wall_never_pulls_and_approach_is_bounded(results):
+    """On the one-sided wall the force is never negative, the tool meets the wall no faster than the
+    approach speed, and the network neither grows nor learns before contact."""
+    sc, r, _ = results["wall_unilateral_rbfln_hji"]
+    assert np.all(r.f[:, 0] >= 0.0)
+    first = int(np.flatnonzero(r.in_contact)[0])
+    assert first > 100 and not r.in_contact[:first].any()
+    impact_speed = (r.r[first, 0] - r.r[first - 1, 0]) / sc.sim.dt
+    assert 0.0 < impact_speed <= sc.force.approach_speed
+    assert np.all(r.n_units[:first] == 0) and np.all(r.nn_output[:first] == 0.0)
+
+
+def test_hfc_run_offline_json(tmp_path):
+    """`hfc run CONFIG --offline --json` prints one JSON object with the documented keys, equal to the engine's metrics."""
+    out = subprocess.run([sys.executable, "-m", "hybrid_force_control.cli", "run", str(CONFIG / "paper_pd.yaml"), "--offline", "--json", "--duration", "2.0"],
+                         capture_output=True, text=True, timeout=300, check=True)
+    m = json.loads(out.stdout)
+    assert JSON_KEYS <= set(m)
+    assert m["controller"] == "pd" and m["learning_law"] is None
+    sc = load_scenario(CONFIG / "paper_pd.yaml")
+    import dataclasses
+
+    sc = dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration=2.0))
+    assert m == {"controller": "pd", "learning_law": None, **compute(signals(run(sc), sc))}
+
+
+def test_hfc_rejects_a_bad_config_in_one_line(tmp_path):
+    """An unknown key gives exit status 2 and one line naming it, not a traceback."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((CONFIG / "paper_pd.yaml").read_text().replace("pd_p: 57.0", "pd_gain: 57.0"))
+    out = subprocess.run([sys.executable, "-m", "hybrid_force_control.cli", "run", str(bad), "--offline"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "pd_gain" in out.stderr and "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+CORE = ["arm", "params", "position", "force", "rbfln", "engine", "metrics", "mixer", "timebase", "pairing", "analysis"]
+
+
+@pytest.mark.parametrize("module", [f"hybrid_force_control/{m}.py" for m in CORE] + ["sim_node/plant.py", "sim_node/simulator.py"])
+def test_core_imports_only_numpy_and_the_standard_library(module):
+    """The control core stays free of ROS and message packages; nodes wrap it."""
+    tree = ast.parse((ROOT / module).read_text())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            imported |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            imported.add(node.module.split(".")[0])
+    allowed = {"numpy", "hybrid_force_control", "sim_node", "__future__"} | set(sys.stdlib_module_names)
+    assert imported <= allowed, imported - allowed
+    core_modules = {f"hybrid_force_control.{m}" for m in CORE} | {"sim_node.plant", "sim_node.simulator"}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module.split(".")[0] in ("hybrid_force_control", "sim_node"):
+            assert node.module in core_modules, node.module
