@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-SOURCES := $(shell find hybrid_force_control sim_node config -type f -not -name '*.pyc') setup.py setup.cfg package.xml
+SOURCES := $(shell find hybrid_force_control sim_node config resource -type f -not -name '*.pyc') setup.py setup.cfg package.xml
 
 .PHONY: run test bench clean
 
@@ -12,9 +12,12 @@ $(STAMP): $(SOURCES)
 	$(PY) -c "import rclpy, hybrid_force_control"
 	touch $@
 
+# The graph runs on this machine only, so discovery stays on localhost (fast, and private).
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+
 run: $(STAMP)
-	$(VENV)/bin/hfc run config/paper_pd.yaml --offline
-	$(VENV)/bin/hfc run config/paper_rbfln_hji.yaml --offline
+	$(VENV)/bin/hfc run config/paper_pd.yaml --bag bags/paper_pd --overwrite
+	$(VENV)/bin/hfc run config/paper_rbfln_hji.yaml --bag bags/paper_rbfln_hji --overwrite
 
 test: $(STAMP)
 	$(VENV)/bin/pytest -q test

@@ -90,6 +90,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if not args.overwrite:
             raise ConfigError(f"bag {bag} already exists (pass --overwrite to replace it)")
         shutil.rmtree(bag)
+        shutil.rmtree(bag.parent / f"{bag.name}.logs", ignore_errors=True)
     if args.offline:
         m = scenario_metrics(scenario, label, progress=show_progress, bag=bag)
     else:
@@ -122,8 +123,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def cmd_stiffness(args: argparse.Namespace) -> int:
     """Sweep the wall stiffness (the sim's true value and the controllers' nominal one together)."""
-    header = ["k_e N/m", "x_d m", "final |r| m", "final q2 rad", "m_r kg"]
-    per_law = ["zeta (lin.)", "settling s", "overshoot %", "IAE N s", "final |e_f| N"]
+    header = ["k_e N/m", "x_d m", "final ‖r‖ m", "final q2 rad", "m_r kg"]
+    per_law = ["zeta (lin.)", "settling s", "overshoot %", "IAE N s", "final error N"]
     labels = [Path(c).stem for c in args.configs]
     header += [f"{h} {label}" for label in labels for h in per_law]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
