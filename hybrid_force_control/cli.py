@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import shutil
 import sys
@@ -13,7 +12,7 @@ from typing import Sequence
 import numpy as np
 
 from hybrid_force_control.analysis import force_loop_poles, normal_mass
-from hybrid_force_control.config import load_scenario, parse_overrides
+from hybrid_force_control.config import load_scenario, parse_overrides, scenario_parameters, write_parameter_file
 from hybrid_force_control.engine import Scenario, run, signals
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.graph import run_graph
@@ -74,15 +73,19 @@ def format_table(rows: Sequence[dict], labels: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
+SCENARIO_FILE = "scenario.yaml"  # the run's effective parameter file, kept in the bag directory
+
+
 def default_bag(config: str) -> Path:
     return Path("bags") / f"{Path(config).stem}_{time.strftime('%Y%m%d_%H%M%S')}"
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.set)
-    scenario = load_scenario(args.config, overrides)
     if args.duration is not None:
-        scenario = dataclasses.replace(scenario, sim=dataclasses.replace(scenario.sim, duration=args.duration))
+        overrides.setdefault("sim_node", {})["duration"] = float(args.duration)
+    params = scenario_parameters(args.config, overrides)
+    scenario = load_scenario(args.config, overrides)
     label = Path(args.config).stem
     show_progress = not args.json and sys.stderr.isatty()
     bag = Path(args.bag) if args.bag else None
@@ -93,11 +96,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         shutil.rmtree(bag.parent / f"{bag.name}.logs", ignore_errors=True)
     if args.offline:
         m = scenario_metrics(scenario, label, progress=show_progress, bag=bag)
+        if bag is not None:
+            write_parameter_file(params, bag / SCENARIO_FILE)
     else:
         bag = bag or default_bag(args.config)
         bar = Progress(label, scenario.sim.duration) if show_progress else None
         ros_overrides = {node: [f"{k}:={v!r}" if isinstance(v, str) else f"{k}:={json.dumps(v)}" for k, v in values.items()] for node, values in overrides.items()}
-        result = run_graph(args.config, bag, args.mode, args.duration, progress=(lambda t: bar.at(t)) if bar else None, overrides=ros_overrides)
+        result = run_graph(args.config, bag, args.mode, progress=(lambda t: bar.at(t)) if bar else None, overrides=ros_overrides)
+        write_parameter_file(params, bag / SCENARIO_FILE)
         if bar:
             bar.at(scenario.sim.duration)
         sig = signals_from_bag(bag, scenario)

@@ -145,13 +145,29 @@ def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
+def write_parameter_file(params: Mapping[str, Mapping[str, Any]], path: str | Path) -> Path:
+    """Write {node: {parameter: value}} as a ROS 2 parameter file that nodes and load_scenario read."""
+    def plain(v: Any) -> Any:
+        return list(v) if isinstance(v, (list, tuple)) else v  # a fresh list: no YAML anchors
+
+    tree = {node: {"ros__parameters": {k: plain(v) for k, v in sorted(values.items())}} for node, values in params.items() if values}
+    path = Path(path)
+    path.write_text(yaml.safe_dump(tree, sort_keys=False, default_flow_style=None))
+    return path
+
+
+def scenario_parameters(path: str | Path, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
+    """{node: {parameter: value}} of a parameter file with per-node overrides on top."""
+    params = read_parameter_file(path)
+    for node, values in (overrides or {}).items():
+        params[node].update(values)
+    return params
+
+
 def load_scenario(path: str | Path, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Scenario:
     """Read and validate a scenario parameter file, with per-node overrides on top."""
     try:
-        params = read_parameter_file(path)
-        for node, values in (overrides or {}).items():
-            params[node].update(values)
-        return scenario_from_parameters(params)
+        return scenario_from_parameters(scenario_parameters(path, overrides))
     except ConfigError as exc:
         msg = str(exc)
         raise ConfigError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from exc

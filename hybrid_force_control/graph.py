@@ -99,7 +99,6 @@ def run_graph(
     config: str | Path,
     bag: str | Path,
     mode: str = "lockstep",
-    duration: float | None = None,
     progress: Callable[[float], None] | None = None,
     overrides: dict[str, list[str]] | None = None,
 ) -> GraphRun:
@@ -125,8 +124,6 @@ def run_graph(
     started = time.monotonic()
     overrides = overrides or {}
     sim_overrides = [*overrides.get("sim_node", []), f"mode:={mode}", "extra_subscribers:=1"]
-    if duration is not None:
-        sim_overrides.append(f"duration:={float(duration)!r}")
     context = rclpy.Context()
     # No rclpy signal handlers here: Ctrl-C must raise KeyboardInterrupt so the nodes get stopped.
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)

@@ -3,7 +3,6 @@ including stamp matching, against the core computed in the test process."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
