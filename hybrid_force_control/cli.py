@@ -15,10 +15,11 @@ from hybrid_force_control.analysis import force_loop_poles, normal_mass
 from hybrid_force_control.config import load_scenario, parse_overrides, scenario_parameters, write_parameter_file
 from hybrid_force_control.engine import Scenario, run, signals
 from hybrid_force_control.metrics import compute
+from hybrid_force_control import replay
 from hybrid_force_control.graph import run_graph
 from hybrid_force_control.params import ConfigError
 from sim_node.simulator import PlantDiverged
-from hybrid_force_control.runbag import signals_from_bag, write_run_bag
+from hybrid_force_control.runbag import SCENARIO_FILE, signals_from_bag, write_run_bag
 
 
 class Progress:
@@ -71,9 +72,6 @@ def format_table(rows: Sequence[dict], labels: Sequence[str]) -> str:
     lines = ["| metric | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     lines += ["| " + k + " | " + " | ".join(cell(r[k]) for r in rows) + " |" for k in keys]
     return "\n".join(lines)
-
-
-SCENARIO_FILE = "scenario.yaml"  # the run's effective parameter file, kept in the bag directory
 
 
 def default_bag(config: str) -> Path:
@@ -184,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("configs", nargs="+", help="scenario files, e.g. the PD and the RBFLN-HJI paper configs")
     p.add_argument("--values", type=lambda v: [float(x) for x in v.split(",")], default=[50.0, 75.0, 100.0, 150.0, 200.0], help="comma-separated k_e values, N/m")
     p.set_defaults(func=cmd_stiffness)
+    replay.add_parser(sub)
     return parser
 
 

@@ -64,9 +64,10 @@ class Graph:
         self.env = env or ros_environment()
         self.procs: dict[str, subprocess.Popen] = {}
 
-    def start(self, name: str, overrides: Sequence[str] = ()) -> subprocess.Popen:
-        """Start node `name` with the scenario file and `-p name:key:=value` overrides."""
-        argv = [str(executable(name, self.env)), "--ros-args", "--params-file", str(self.config)]
+    def start(self, name: str, overrides: Sequence[str] = (), ros_args: Sequence[str] = (), params_file: Path | None = None) -> subprocess.Popen:
+        """Start node `name` with the scenario file (or params_file), `-p name:key:=value`
+        overrides and further ROS arguments such as remaps."""
+        argv = [str(executable(name, self.env)), "--ros-args", "--params-file", str(params_file or self.config), *ros_args]
         for o in overrides:
             argv += ["-p", f"{name}:{o}"]  # node-qualified, so it wins over the file's node block
         log = open(self.logs / f"{name}.log", "wb")

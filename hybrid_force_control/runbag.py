@@ -18,6 +18,8 @@ from hybrid_force_control.metrics import Signals
 from hybrid_force_control.position import PositionController
 from hybrid_force_control.timebase import ns_to_s
 
+SCENARIO_FILE = "scenario.yaml"  # a run's effective parameter file, kept in its bag directory
+
 
 def write_run_bag(run: Run, scenario: Scenario, path: str | Path) -> Path:
     """Write run to a new bag directory at path, topic for topic as the graph would publish it."""
