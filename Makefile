@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 SOURCES := $(shell find hybrid_force_control sim_node config resource -type f -not -name '*.pyc') setup.py setup.cfg package.xml
 
-.PHONY: run test bench clean
+.PHONY: run test bench reference-bags clean
 
 $(STAMP): $(SOURCES)
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -21,6 +21,11 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/pytest -q test
+
+# Re-record the golden bags on purpose, after a change that is meant to alter the closed loop.
+reference-bags: $(STAMP)
+	$(VENV)/bin/hfc run config/paper_pd.yaml --bag bags/reference/paper_pd --overwrite
+	$(VENV)/bin/hfc run config/paper_rbfln_hji.yaml --bag bags/reference/paper_rbfln_hji --overwrite
 
 bench: $(STAMP)
 	$(PY) benchmarks/offline_engine.py
