@@ -18,6 +18,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 run: $(STAMP)
 	$(VENV)/bin/hfc run config/paper_pd.yaml --bag bags/paper_pd --overwrite
 	$(VENV)/bin/hfc run config/paper_rbfln_hji.yaml --bag bags/paper_rbfln_hji --overwrite
+	$(VENV)/bin/hfc report bags/paper_pd bags/paper_rbfln_hji --out bags/report
 
 test: $(STAMP)
 	$(VENV)/bin/pytest -q test

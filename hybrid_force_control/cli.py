@@ -15,7 +15,7 @@ from hybrid_force_control.analysis import force_loop_poles, normal_mass
 from hybrid_force_control.config import load_scenario, parse_overrides, scenario_parameters, write_parameter_file
 from hybrid_force_control.engine import Scenario, run, signals
 from hybrid_force_control.metrics import compute
-from hybrid_force_control import replay
+from hybrid_force_control import replay, report
 from hybrid_force_control.graph import run_graph
 from hybrid_force_control.params import ConfigError
 from sim_node.simulator import PlantDiverged
@@ -183,6 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--values", type=lambda v: [float(x) for x in v.split(",")], default=[50.0, 75.0, 100.0, 150.0, 200.0], help="comma-separated k_e values, N/m")
     p.set_defaults(func=cmd_stiffness)
     replay.add_parser(sub)
+    report.add_parser(sub)
     return parser
 
 

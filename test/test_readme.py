@@ -5,14 +5,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_readme_tables_are_generated_by_the_current_code():
-    """Every `<!-- generated: hfc ... -->` block equals that command's output today."""
+def test_readme_tables_are_generated_by_the_current_code(tmp_path):
+    """Every `<!-- generated: hfc ... -->` block equals that command's output today (figures go to tmp_path)."""
     spec = importlib.util.spec_from_file_location("update_readme", ROOT / "tools" / "update_readme.py")
     tool = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tool)
     text = (ROOT / "README.md").read_text()
     assert tool.BLOCK.search(text), "no generated block found"
-    assert tool.render(text) == text, "README.md is out of date: run .venv/bin/python tools/update_readme.py"
+    assert tool.render(text, tmp_path) == text, "README.md is out of date: run .venv/bin/python tools/update_readme.py"
 
 
 def test_quickstart_is_make_run_and_make_test():

@@ -13,16 +13,23 @@ import re
 import shlex
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 BLOCK = re.compile(r"(<!-- generated: hfc (?P<args>[^\n]*?) -->\n)(?P<body>.*?)(<!-- end generated -->)", re.S)
 
 
-def render(text: str) -> str:
-    """text with every generated block's body replaced by its command's current output."""
+def render(text: str, out_dir: Path | None = None) -> str:
+    """text with every generated block's body replaced by its command's current output.
+
+    out_dir, if given, replaces the value of every `--out` so that a check writes no files
+    into the repository.
+    """
     def run(match: re.Match) -> str:
         args = shlex.split(match["args"])
+        if out_dir is not None and "--out" in args:
+            args[args.index("--out") + 1] = str(out_dir)
         out = subprocess.run([sys.executable, "-W", "ignore", "-m", "hybrid_force_control.cli", *args],
                              cwd=README.parent, capture_output=True, text=True, check=True)
         return match.group(1) + out.stdout + match.group(4)
@@ -35,13 +42,14 @@ def main() -> int:
     parser.add_argument("--check", action="store_true", help="exit 1 if README.md differs from what the code prints")
     args = parser.parse_args()
     text = README.read_text()
-    new = render(text)
     if args.check:
+        with tempfile.TemporaryDirectory() as tmp:
+            new = render(text, Path(tmp))
         if new != text:
             print("README.md is out of date: run `python tools/update_readme.py`", file=sys.stderr)
             return 1
         return 0
-    README.write_text(new)
+    README.write_text(render(text))
     return 0
 
 
