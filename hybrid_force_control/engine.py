@@ -1,7 +1,7 @@
 """Offline closed-loop engine: plant -> position loop + force loop -> mixer -> plant, without ROS.
 
 It drives the very objects the nodes wrap (Simulator, PositionController, ForceController,
-mix), in the order the lockstep graph runs them, so a lockstep run over DDS reproduces its
+Mixer), in the order the lockstep graph runs them, so a lockstep run over DDS reproduces its
 numbers bit for bit.
 """
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numpy as np
 from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.force import ForceConfig, ForceController
 from hybrid_force_control.metrics import Signals
-from hybrid_force_control.mixer import MixerConfig, mix
+from hybrid_force_control.mixer import Mixer, MixerConfig
 from hybrid_force_control.position import PositionConfig, PositionController
 from hybrid_force_control.rbfln import RanParams
 from hybrid_force_control.timebase import ns_to_s
@@ -69,6 +69,7 @@ class ClosedLoop:
         self.sim = Simulator(scenario.plant, scenario.sim)
         self.position = PositionController(scenario.position)
         self.force = ForceController(scenario.force, scenario.force_arm, scenario.ran)
+        self.mixer = Mixer(scenario.mixer)
 
 
 def run(scenario: Scenario, progress: Callable[[int, int], None] | None = None) -> Run:
@@ -81,7 +82,7 @@ def run(scenario: Scenario, progress: Callable[[int, int], None] | None = None) 
         t = ns_to_s(m.t_ns)
         tau_p = loop.position.step(t, m.q, m.dq)
         tau_f, fs = loop.force.step(t, m.q, m.dq, m.f)
-        tau = mix(tau_p, tau_f)
+        tau = loop.mixer.step(t, tau_p, tau_f)
         for name, value in (
             ("t_ns", m.t_ns), ("q", m.q), ("dq", m.dq), ("r", m.r), ("f", m.f),
             ("r_d", loop.position.desired(t)[0]), ("tau_p", tau_p), ("tau_f", tau_f), ("tau", tau),

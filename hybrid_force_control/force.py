@@ -40,7 +40,9 @@ Force PD baseline (paper, Section 4: P = 57, D = 1.3) with the same feedforward 
 Contact transition (`contact_transition: guarded`, for the unilateral wall): until the
 measured normal force exceeds contact_threshold, the loop commands U = m_r k_approach
 (v_approach - dx) + g_r instead, a bounded-speed approach, and the network neither learns nor grows,
-so nothing winds up before contact.
+so nothing winds up before contact. After contact, an impact (|e_f| above learning_max_error)
+likewise pauses learning and growth; the robust term has no state to wind up. An optional
+first-order low-pass filter (wrench_cutoff_hz) smooths the measured normal force.
 """
 from __future__ import annotations
 
@@ -78,6 +80,8 @@ class ForceConfig:
     contact_threshold: float = param(0.5, "guarded only: normal force that counts as contact, N", 0.0, 1e4)
     approach_speed: float = param(0.05, "guarded only: approach speed towards the wall, m/s", 0.0, 10.0)
     approach_gain: float = param(20.0, "guarded only: velocity-loop bandwidth of the approach, 1/s", 0.0, 1e5)
+    learning_max_error: float = param(50.0, "above this |e_f| (an impact) the network neither learns nor grows, N", 0.0, 1e9)
+    wrench_cutoff_hz: float = param(0.0, "first-order low-pass filter on the measured normal force; 0 turns it off, Hz", 0.0, 1e6)
 
     def __post_init__(self) -> None:
         if self.controller == "rbfln_hji" and abs(self.alpha - 2.0 * self.c**2 - self.beta) > 1e-9 * max(1.0, self.alpha):
@@ -109,6 +113,7 @@ class ForceController:
         self.dr_prev = np.zeros(2)  # m/s, tool velocity at the last call
         self.U_prev = 0.0  # N, normal force commanded at the last call
         self.nn_prev = 0.0  # N, network output at the last call
+        self.f_filtered: float | None = None  # N, the (filtered) normal force of the last call
 
     def reconfigure(self, config: ForceConfig, arm: ArmParams, ran: RanParams) -> None:
         """Take new parameters between two steps; the network keeps what it has learnt."""
@@ -133,10 +138,14 @@ class ForceController:
         J = jacobian(self.arm, q)
         dr = J @ dq
         dx = float(dr[0])
-        e_f = float(f[0]) - c.f_d  # (2.6); f_d is constant, so df_d = ddf_d = 0
+        f_n = float(f[0])
+        if c.wrench_cutoff_hz > 0.0 and self.f_filtered is not None:
+            f_n = self.f_filtered + dt / (dt + 1.0 / (2.0 * np.pi * c.wrench_cutoff_hz)) * (f_n - self.f_filtered)
+        self.f_filtered = f_n
+        e_f = f_n - c.f_d  # (2.6); f_d is constant, so df_d = ddf_d = 0
         de_f = k_e * dx
         x2 = de_f + c.alpha * e_f  # (2.8)
-        in_contact = c.contact_transition == "none" or float(f[0]) > c.contact_threshold
+        in_contact = c.contact_transition == "none" or f_n > c.contact_threshold
         M_r, C_r, G_r = cartesian_dynamics(self.arm, q, dq)
         m_r, c_r, g_r = float(M_r[0, 0]), float(C_r[0, 0]), float(G_r[0])
         nn = 0.0
@@ -151,12 +160,14 @@ class ForceController:
             delta = g_r + c.f_d  # Delta of (2.7) with constant f_d
             omega = (m_r / k_e) * c.alpha * de_f + (c_r / k_e) * c.alpha * e_f
             U = -(k_e - 1.0) * e_f + delta - nn - omega - self.robust_gain * x2 / k_e  # (3.7)
-            self.net.learn(phi, X_aug, x2 / k_e, self.gain_w, self.gain_v, c.eta_w, c.lambda_v, dt)  # (3.6)
-            if dt > 0.0:
+            learning = abs(e_f) <= c.learning_max_error  # no wind-up on an impact
+            if learning:
+                self.net.learn(phi, X_aug, x2 / k_e, self.gain_w, self.gain_v, c.eta_w, c.lambda_v, dt)  # (3.6)
+            if learning and dt > 0.0:
                 # The network's error: omega_r over the last period from the normal row of (2.4),
                 # with the tool acceleration by backward difference, minus what it predicted.
                 ddr = (dr - self.dr_prev) / dt
-                omega_r = float(M_r[0] @ ddr + C_r[0] @ dr) + g_r + float(f[0]) - self.U_prev
+                omega_r = float(M_r[0] @ ddr + C_r[0] @ dr) + g_r + f_n - self.U_prev
                 self.net.grow(X, dist, omega_r - self.nn_prev, t)
             self.net.prune(phi)
         self.dr_prev, self.U_prev, self.nn_prev = dr, U, nn

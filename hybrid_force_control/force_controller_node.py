@@ -12,41 +12,60 @@ from sensor_msgs.msg import JointState
 
 from hybrid_force_control import messages as m
 from hybrid_force_control.arm import ArmParams
+from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.force import ForceConfig, ForceController
+from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
 from hybrid_force_control.pairing import StampPairer
 from hybrid_force_control.rbfln import RanParams
-from hybrid_force_control.ros_params import NodeParameters, run_node
+from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node
 from hybrid_force_control.timebase import ns_to_s
+
+INPUTS = (m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH)
 
 
 class ForceControllerNode(Node):
-    """Runs one force-loop step per stamp for which both a joint state and a wrench arrived."""
+    """Runs one force-loop step per stamp for which both a valid joint state and a valid wrench arrived."""
 
     def __init__(self) -> None:
         super().__init__("force_controller")
         self.params = NodeParameters(self, "force_controller")
-        config = self.params.get(ForceConfig)
-        self.controller = ForceController(config, self.params.get(ArmParams), self.params.get(RanParams))
-        self.names = config.joint_names
-        self.inputs = StampPairer(2)  # 0: joint state, 1: wrench
-        self.last: tuple[JointState, JointState] | None = None  # answer to inputs.last_ns
+        self.names = self.params.get(ForceConfig).joint_names
+        self.diag = Diagnostics(self)
+        self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_TAU_F, m.QOS)
         self.state_pub = self.create_publisher(JointState, m.TOPIC_FORCE_STATE, m.QOS)
-        self.create_subscription(JointState, m.TOPIC_JOINT_STATES, self.on_state, m.QOS)
-        self.create_subscription(WrenchStamped, m.TOPIC_WRENCH, self.on_wrench, m.QOS)
+        self.create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda msg: self.arrived(0, msg), m.QOS)
+        self.create_subscription(WrenchStamped, m.TOPIC_WRENCH, lambda msg: self.arrived(1, msg), m.QOS)
+        self._reset_handle = on_clock_reset(self, self.on_new_run)
 
-    def on_state(self, msg: JointState) -> None:
-        self.arrived(0, msg)
+    def reset(self) -> None:
+        """A fresh network and fresh stamp bookkeeping."""
+        p = self.params
+        self.controller = ForceController(p.get(ForceConfig), p.get(ArmParams), p.get(RanParams))
+        period = m.seconds_to_ns(p.get(GuardParams).min_input_period)
+        self.stamp_guards = [StampGuard(period), StampGuard(period)]
+        self.inputs = StampPairer(2)  # 0: joint state, 1: wrench
+        self.last: tuple[int, JointState, JointState] | None = None  # (stamp, torque, state) answered last
 
-    def on_wrench(self, msg: WrenchStamped) -> None:
-        self.arrived(1, msg)
+    def on_new_run(self) -> None:
+        self.get_logger().info("sim time went back: a new run; starting with a fresh network")
+        self.reset()
 
     def arrived(self, i: int, msg) -> None:
+        g = self.params.get(GuardParams)
+        reason = m.check_joint_state(msg, self.names, g) if i == 0 else m.check_wrench(msg, g)
+        if reason:
+            self.diag.reject(INPUTS[i], reason)
+            return
         t_ns = m.stamp_ns(msg)
-        if self.inputs.is_old(t_ns):
-            if i == 0 and t_ns == self.inputs.last_ns:  # the sim asked again for this step
-                self.pub.publish(self.last[0])
-                self.state_pub.publish(self.last[1])
+        verdict = self.stamp_guards[i].check(t_ns)
+        if verdict == REPEAT:
+            if i == 0 and self.last is not None and self.last[0] == t_ns:  # the sim asked again for this step
+                self.pub.publish(self.last[1])
+                self.state_pub.publish(self.last[2])
+            return
+        if verdict:
+            self.diag.reject(INPUTS[i], verdict, f"stamp {t_ns} ns after {self.stamp_guards[i].last_ns} ns")
             return
         pair = self.inputs.offer(i, t_ns, msg)
         if pair is not None:
@@ -60,7 +79,7 @@ class ForceControllerNode(Node):
         config = self.controller.config
         out = m.torque(t_ns, self.names, tau_f)
         state_msg = m.force_state(t_ns, fs, config.controller, config.learning_law)
-        self.last = (out, state_msg)
+        self.last = (t_ns, out, state_msg)
         self.pub.publish(out)
         self.state_pub.publish(state_msg)
 

@@ -26,6 +26,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from hybrid_force_control.force import ForceState
+from hybrid_force_control.guard import GuardParams, check_joint_message, check_values
 from hybrid_force_control.timebase import stamp_to_ns
 
 TOPIC_CLOCK = "/clock"
@@ -116,3 +117,23 @@ def effort(msg: JointState) -> np.ndarray:
 def force_vector(msg: WrenchStamped) -> np.ndarray:
     """f : (2,), N, the planar force of a WrenchStamped."""
     return np.array([msg.wrench.force.x, msg.wrench.force.y])
+
+
+def seconds_to_ns(s: float) -> int:
+    return int(round(s * 1e9))
+
+
+def check_joint_state(msg: JointState, names: Sequence[str], g: GuardParams) -> str | None:
+    """Reason to reject a /joint_states message, or None."""
+    return check_joint_message(msg.name, names, [(msg.position, g.max_joint_position), (msg.velocity, g.max_joint_velocity), (msg.effort, g.max_joint_torque)])
+
+
+def check_torque(msg: JointState, names: Sequence[str], g: GuardParams) -> str | None:
+    """Reason to reject a torque message (effort only), or None."""
+    return check_joint_message(msg.name, names, [(msg.effort, g.max_joint_torque)])
+
+
+def check_wrench(msg: WrenchStamped, g: GuardParams) -> str | None:
+    """Reason to reject a wrench, or None."""
+    f, t = msg.wrench.force, msg.wrench.torque
+    return check_values([f.x, f.y, f.z], 3, g.max_force) or check_values([t.x, t.y, t.z], 3, g.max_force)

@@ -1,4 +1,10 @@
-"""Torque mixer: the hybrid command tau = tau_p + tau_f that (2.1) applies at the joints."""
+"""Torque mixer: the hybrid command tau = tau_p + tau_f that (2.1) applies at the joints, made safe.
+
+    tau = sat(tau_prev + clip(tau_p + tau_f - tau_prev, -r dt, r dt), -tau_max, tau_max)
+
+with the per-joint saturation tau_max and the optional rate limit r (0: off), dt being the
+time since the last command.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -13,8 +19,28 @@ class MixerConfig:
     """The mixer's parameters."""
 
     joint_names: tuple = param(("joint1", "joint2"), "names of the two joints, base first", read_only=True)
+    torque_limit: tuple = param((2000.0, 2000.0), "per-joint saturation of the command, N m (the paper runs peak near 1 kN m)", 0.0, 1e7)
+    torque_rate_limit: float = param(0.0, "largest change of the command per second, N m/s; 0 turns the limit off", 0.0, 1e9)
+    partner_timeout: float = param(1.0, "wall time to wait for one controller's torque once the other's has come, s; long, so that lockstep results never depend on load (lower it for real time)", 0.001, 60.0)
+    hold_steps: int = param(10, "steps a silent controller's last torque is held before its part is zeroed", 0, 10**6)
 
 
-def mix(tau_p: np.ndarray, tau_f: np.ndarray) -> np.ndarray:
-    """tau : (2,), N m, the sum of the position-loop and force-loop torques."""
-    return tau_p + tau_f
+class Mixer:
+    """Sums the two torques and applies the limits; remembers the last command for the rate limit."""
+
+    def __init__(self, config: MixerConfig) -> None:
+        self.config = config
+        self.limit = np.asarray(config.torque_limit)
+        self.tau_prev: np.ndarray | None = None
+        self.t_prev: float | None = None
+
+    def step(self, t: float, tau_p: np.ndarray, tau_f: np.ndarray) -> np.ndarray:
+        """tau : (2,), N m, for time t (s)."""
+        tau = tau_p + tau_f
+        rate = self.config.torque_rate_limit
+        if rate > 0.0 and self.tau_prev is not None and t > self.t_prev:
+            step = rate * (t - self.t_prev)
+            tau = self.tau_prev + np.clip(tau - self.tau_prev, -step, step)
+        tau = np.clip(tau, -self.limit, self.limit)
+        self.tau_prev, self.t_prev = tau, t
+        return tau

@@ -25,9 +25,18 @@ class StampPairer:
         self.pending[i][t_ns] = msg
         if not all(t_ns in p for p in self.pending):
             return None
-        msgs = [p.pop(t_ns) for p in self.pending]
+        return self.take(t_ns)
+
+    def take(self, t_ns: int) -> list[Any]:
+        """Release stamp t_ns now, complete or not (None for a missing input); older stamps are dropped."""
+        msgs = [p.pop(t_ns, None) for p in self.pending]
         for p in self.pending:  # inputs older than this stamp will never be completed
             for old in [k for k in p if k < t_ns]:
                 del p[old]
         self.last_ns = t_ns
         return msgs
+
+    def oldest_incomplete(self) -> int | None:
+        """The earliest stamp some input has arrived for, or None."""
+        stamps = [k for p in self.pending for k in p]
+        return min(stamps) if stamps else None

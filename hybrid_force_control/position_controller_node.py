@@ -7,35 +7,53 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from hybrid_force_control import messages as m
+from hybrid_force_control.diagnostics import Diagnostics
+from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
 from hybrid_force_control.position import PositionConfig, PositionController
-from hybrid_force_control.ros_params import NodeParameters, run_node
+from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node
 from hybrid_force_control.timebase import ns_to_s
 
 
 class PositionControllerNode(Node):
-    """Answers every joint state with tau_p stamped like it; a repeated stamp gets the same answer."""
+    """Answers every valid joint state with tau_p stamped like it; a repeated stamp gets the same answer."""
 
     def __init__(self) -> None:
         super().__init__("position_controller")
         self.params = NodeParameters(self, "position_controller")
         self.controller = PositionController(self.params.get(PositionConfig))
         self.names = self.controller.config.joint_names
-        self.last: tuple[int, JointState] | None = None
+        self.diag = Diagnostics(self)
+        self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_TAU_P, m.QOS)
         self.create_subscription(JointState, m.TOPIC_JOINT_STATES, self.on_state, m.QOS)
+        self._reset_handle = on_clock_reset(self, self.on_new_run)
+
+    def reset(self) -> None:
+        self.stamp_guard = StampGuard(m.seconds_to_ns(self.params.get(GuardParams).min_input_period))
+        self.last: JointState | None = None  # the answer to guard.last_ns
+
+    def on_new_run(self) -> None:
+        self.get_logger().info("sim time went back: a new run; forgetting the last one")
+        self.reset()
 
     def on_state(self, msg: JointState) -> None:
+        reason = m.check_joint_state(msg, self.names, self.params.get(GuardParams))
+        if reason:
+            self.diag.reject(m.TOPIC_JOINT_STATES, reason)
+            return
         t_ns = m.stamp_ns(msg)
-        if self.last is not None and t_ns <= self.last[0]:
-            if t_ns == self.last[0]:
-                self.pub.publish(self.last[1])  # the sim asked again for this step
+        verdict = self.stamp_guard.check(t_ns)
+        if verdict == REPEAT:
+            self.pub.publish(self.last)  # the sim asked again for this step
+            return
+        if verdict:
+            self.diag.reject(m.TOPIC_JOINT_STATES, verdict, f"stamp {t_ns} ns after {self.stamp_guard.last_ns} ns")
             return
         if self.params.take_pending() is not None:
             self.controller = PositionController(self.params.get(PositionConfig))
         q, dq = m.joint_arrays(msg)
-        out = m.torque(t_ns, self.names, self.controller.step(ns_to_s(t_ns), q, dq))
-        self.last = (t_ns, out)
-        self.pub.publish(out)
+        self.last = m.torque(t_ns, self.names, self.controller.step(ns_to_s(t_ns), q, dq))
+        self.pub.publish(self.last)
 
 
 def main(args=None) -> int:

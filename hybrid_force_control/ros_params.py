@@ -17,6 +17,8 @@ from typing import Any, Callable, Sequence
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterUninitializedException
+from rclpy.clock import JumpThreshold
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -156,3 +158,12 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def on_clock_reset(node: Node, callback: Callable[[], None]) -> object:
+    """Call callback when the node's ROS clock jumps back (a new sim run restarts /clock).
+
+    Returns the handle, which must be kept alive.
+    """
+    threshold = JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1), on_clock_change=False)
+    return node.get_clock().create_jump_callback(threshold, post_callback=lambda _jump: callback())

@@ -3,10 +3,14 @@
 Publishes /clock, /joint_states, /ft_sensor/wrench and /ee_pose for step k and applies the
 torque received on /joint_torque_command.
 - lockstep (default): step k is integrated only when the command stamped t_k arrives, so the
-  run does not depend on CPU load and reproduces the offline engine bit for bit.
+  run does not depend on CPU load and reproduces the offline engine bit for bit. A state
+  whose command does not come within resend_period is published again; after
+  lockstep_timeout the step runs under the safe torque, and the log names the silent node.
 - realtime: a wall-clock timer steps the plant every dt under the latest command (zero-order
-  hold), counting deadline misses and the age of the command applied.
-No step runs before the graph is connected (every subscription matched).
+  hold), counting deadline misses and the age of the command applied. A command older than
+  command_timeout is replaced by the safe torque (the watchdog) until commands come back.
+No step runs before the graph is connected (every subscription matched). Commands that fail
+the input checks (hybrid_force_control.guard) are rejected and counted on /diagnostics.
 """
 from __future__ import annotations
 
@@ -24,22 +28,25 @@ from sensor_msgs.msg import JointState
 
 from hybrid_force_control import messages as m
 from hybrid_force_control.arm import ArmParams
+from hybrid_force_control.diagnostics import Diagnostics
+from hybrid_force_control.guard import GuardParams
 from hybrid_force_control.ros_params import NodeParameters, run_node
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
-from sim_node.simulator import PlantDiverged, SimNodeParams, SimParams, Simulator
+from sim_node.simulator import PlantDiverged, SimNodeParams, SimParams, Simulator, safe_torque
 
-# Subscribers each topic needs from the controllers and mixer before the first step.
+# Subscribers each topic needs from the controllers, the mixer and the sim before the first step.
 CONTROLLER_SUBSCRIBERS = {
     m.TOPIC_JOINT_STATES: 2,
     m.TOPIC_WRENCH: 1,
     m.TOPIC_EE_POSE: 0,
     m.TOPIC_CLOCK: 0,
-    m.TOPIC_TAU_P: 1,
-    m.TOPIC_TAU_F: 1,
+    m.TOPIC_TAU_P: 2,  # the mixer and the sim's watchdog
+    m.TOPIC_TAU_F: 2,
     m.TOPIC_FORCE_STATE: 0,
     m.TOPIC_COMMAND: 1,  # the sim's own subscription
 }
 SETTLE_S = 0.3  # s, after the graph reports every endpoint, for the last matches to complete
+WATCHDOG = "watchdog"
 
 
 class SimNode(Node):
@@ -52,6 +59,7 @@ class SimNode(Node):
         self.names = sim_params.joint_names
         self.done = Future()
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
+        self.diag = Diagnostics(self)
         self.pubs = {
             m.TOPIC_CLOCK: self.create_publisher(Clock, m.TOPIC_CLOCK, m.QOS),
             m.TOPIC_JOINT_STATES: self.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS),
@@ -59,9 +67,15 @@ class SimNode(Node):
             m.TOPIC_EE_POSE: self.create_publisher(PoseStamped, m.TOPIC_EE_POSE, m.QOS),
         }
         self.command_sub = self.create_subscription(JointState, m.TOPIC_COMMAND, self.on_command, m.QOS)
-        self.latest: tuple[int, np.ndarray] | None = None  # realtime: (stamp, tau) of the newest command
-        self.published_at = 0.0  # monotonic s of the last state publish (lockstep resend)
+        # The watchdog watches the controllers' torques too, to say who is silent.
+        self.answered: dict[str, int] = {"position_controller": -1, "force_controller": -1}
+        for topic, who in ((m.TOPIC_TAU_P, "position_controller"), (m.TOPIC_TAU_F, "force_controller")):
+            self.create_subscription(JointState, topic, lambda msg, who=who: self.answered.__setitem__(who, m.stamp_ns(msg)), m.QOS)
+        self.latest: tuple[int, np.ndarray, float] | None = None  # realtime: (stamp, tau, monotonic s) of the newest command
+        self.published_at = 0.0  # monotonic s of the last state publication (lockstep)
+        self.step_published_at = 0.0  # monotonic s of the current step's first publication
         self.resent = 0
+        self.safe_steps = 0
         self.misses = 0
         self.ages_ns: list[int] = []
         self.last_tick_ns: int | None = None
@@ -114,22 +128,26 @@ class SimNode(Node):
         self.running = True
         self.publish_state()
         if self.node_params.mode == "lockstep":
-            self.create_timer(0.05, self.resend_if_stalled, clock=self.steady)
+            self.create_timer(0.05, self.lockstep_watchdog, clock=self.steady)
         else:
             self.create_timer(self.sim.sim.dt, self.tick, clock=self.steady)
 
     # --- stepping -----------------------------------------------------------------------------
-    def publish_state(self) -> None:
+    def publish_state(self, again: bool = False) -> None:
+        """Publish the current step's state; again=True for a repeat of the same step."""
         s = self.sim.measure()
         self.pubs[m.TOPIC_CLOCK].publish(m.clock(s.t_ns))
         self.pubs[m.TOPIC_JOINT_STATES].publish(m.joint_state(s.t_ns, self.names, s.q, s.dq, s.tau))
         self.pubs[m.TOPIC_WRENCH].publish(m.wrench(s.t_ns, s.f))
         self.pubs[m.TOPIC_EE_POSE].publish(m.ee_pose(s.t_ns, s.r, s.q))
         self.published_at = time.monotonic()
+        if not again:
+            self.step_published_at = self.published_at
 
     def advance(self, tau: np.ndarray) -> None:
         """Integrate the current step under tau, then publish the next state or finish."""
         if self.params.take_pending() is not None:
+            self.node_params = self.params.get(SimNodeParams)
             self.sim.plant = self.plant_from_params()
         try:
             self.sim.advance(tau)
@@ -142,25 +160,44 @@ class SimNode(Node):
         else:
             self.publish_state()
 
+    def silent_node(self) -> str:
+        """Which node the missing command waits for, judged from the torques seen for this step."""
+        t = self.latest[0] if self.node_params.mode == "realtime" and self.latest else self.sim.t_ns
+        silent = [who for who, stamp in self.answered.items() if stamp < t]
+        return " and ".join(silent) if silent else "torque_mixer"
+
     def on_command(self, msg: JointState) -> None:
+        if self.done.done() or not self.running:
+            return
+        reason = m.check_torque(msg, self.names, self.params.get(GuardParams))
+        t_ns = m.stamp_ns(msg)
+        if not reason and self.node_params.mode == "realtime":
+            reason = "stale_stamp" if self.latest and t_ns <= self.latest[0] else ("future_stamp" if t_ns > self.sim.t_ns else None)
+        elif not reason:
+            reason = "stale_stamp" if t_ns < self.sim.t_ns else ("future_stamp" if t_ns > self.sim.t_ns else None)
+        if reason:
+            self.diag.reject(m.TOPIC_COMMAND, reason, f"stamp {t_ns} ns at step {self.sim.t_ns} ns")
+            return
+        tau = m.effort(msg)
+        if self.node_params.mode == "realtime":
+            self.latest = (t_ns, tau, time.monotonic())
+            return
+        self.diag.clear(WATCHDOG, f"commands are back at t = {t_ns / 1e9:.3f} s")
+        self.advance(tau)
+
+    def lockstep_watchdog(self) -> None:
         if self.done.done():
             return
-        t_ns = m.stamp_ns(msg)
-        tau = m.effort(msg)
-        if tau.shape != (2,) or not np.all(np.isfinite(tau)):
-            self.get_logger().warn(f"ignoring a command that is not two finite torques: {list(msg.effort)}", throttle_duration_sec=1.0)
-            return
-        if self.node_params.mode == "realtime":
-            self.latest = (t_ns, tau)
-        elif self.running and t_ns == self.sim.t_ns:
-            self.advance(tau)
-
-    def resend_if_stalled(self) -> None:
-        if self.done.done() or time.monotonic() - self.published_at < self.params.get(SimNodeParams).resend_period:
-            return
-        self.resent += 1
-        self.get_logger().warn(f"no command for step {self.sim.k} (t = {self.sim.t_ns} ns); publishing its state again")
-        self.publish_state()
+        now = time.monotonic()
+        if now - self.step_published_at >= self.node_params.lockstep_timeout:
+            self.safe_steps += 1
+            self.diag.fault(WATCHDOG, f"no valid command for t = {self.sim.t_ns / 1e9:.3f} s within {self.node_params.lockstep_timeout} s "
+                            f"({self.silent_node()} silent): stepping under the safe torque ({self.node_params.safe_torque})")
+            self.advance(safe_torque(self.node_params, self.sim.dq))
+        elif now - self.published_at >= self.node_params.resend_period:
+            self.resent += 1
+            self.get_logger().warn(f"no command for step {self.sim.k} (t = {self.sim.t_ns} ns); publishing its state again")
+            self.publish_state(again=True)
 
     def tick(self) -> None:
         if self.done.done():
@@ -169,11 +206,18 @@ class SimNode(Node):
         if self.last_tick_ns is not None and now - self.last_tick_ns > 1.5 * self.sim.dt_ns:
             self.misses += 1
         self.last_tick_ns = now
-        if self.latest is None:
-            tau = np.zeros(2)
-        else:
+        fresh = self.latest is not None and time.monotonic() - self.latest[2] <= self.node_params.command_timeout
+        if fresh:
+            self.diag.clear(WATCHDOG, f"commands are back at t = {self.sim.t_ns / 1e9:.3f} s")
             self.ages_ns.append(self.sim.t_ns - self.latest[0])
             tau = self.latest[1]
+        elif self.latest is None:
+            tau = np.zeros(2)  # before the first command
+        else:
+            self.safe_steps += 1
+            self.diag.fault(WATCHDOG, f"no valid command for {self.node_params.command_timeout} s ({self.silent_node()} silent): "
+                            f"applying the safe torque ({self.node_params.safe_torque})")
+            tau = safe_torque(self.node_params, self.sim.dq)
         self.advance(tau)
 
     def finish(self) -> None:
@@ -181,12 +225,18 @@ class SimNode(Node):
         log.info(f"run complete: {self.sim.k} steps, t = {self.sim.t_ns / 1e9:.3f} s")
         if self.resent:
             log.warn(f"{self.resent} state(s) were published again after a stalled command")
+        if self.safe_steps:
+            log.warn(f"{self.safe_steps} step(s) ran under the safe torque")
+        if self.diag.total_rejected:
+            log.warn(f"{self.diag.total_rejected} command(s) rejected")
         if self.node_params.mode == "realtime":
             ages = np.array(self.ages_ns or [0]) / 1e6
             log.info(
                 f"deadline misses: {self.misses} of {self.sim.k} periods; command age p50 {np.percentile(ages, 50):.3f} ms, "
                 f"p99 {np.percentile(ages, 99):.3f} ms, max {ages.max():.3f} ms"
             )
+        self.diag.values.update(steps=str(self.sim.k), resent=str(self.resent), safe_steps=str(self.safe_steps))
+        self.diag.publish()
         if self.node_params.stop_at_end:
             self.done.set_result(0)
 

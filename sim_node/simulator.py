@@ -34,6 +34,7 @@ class SimParams:
     start_x: float = param(1.5, "initial tool x (paper: r0 = [1.5, 0]), m", -10.0, 10.0, read_only=True)
     start_y: float = param(0.0, "initial tool y (paper: r0 = [1.5, 0]), m", -10.0, 10.0, read_only=True)
     elbow: str = param("up", "inverse-kinematics branch of the initial pose: up (q2 <= 0) or down", choices=("up", "down"), read_only=True)
+    torque_limit: tuple = param((2000.0, 2000.0), "per-joint saturation of the applied torque, N m", 0.0, 1e7)
 
     def __post_init__(self) -> None:
         if abs(round(self.dt * 1e9) - self.dt * 1e9) > 1e-6:
@@ -58,6 +59,10 @@ class SimNodeParams:
     extra_subscribers: int = param(0, "subscribers (e.g. a recorder) that every sim topic needs, beyond the controllers, before the first step", 0, 100, read_only=True)
     start_timeout: float = param(30.0, "how long to wait for the graph to connect before giving up, s", 0.1, 3600.0, read_only=True)
     resend_period: float = param(0.5, "lockstep: republish the current state if no command came for this long, s", 0.01, 60.0)
+    lockstep_timeout: float = param(5.0, "lockstep: wall time without a command after which the step runs under the safe torque, s", 0.01, 3600.0)
+    command_timeout: float = param(0.05, "realtime: age of the latest command beyond which the safe torque applies, s", 0.001, 60.0)
+    safe_torque: str = param("damping", "what the watchdog applies: zero, or joint damping -safe_damping dq", choices=("zero", "damping"))
+    safe_damping: float = param(20.0, "joint damping of the safe torque, N m s/rad", 0.0, 1e5)
 
 
 @dataclass(frozen=True)
@@ -93,17 +98,22 @@ class Simulator:
         return Measurement(self.t_ns, self.q, self.dq, r, f, self.tau)
 
     def advance(self, tau: np.ndarray) -> None:
-        """Integrate one period under tau (2,), N m, held constant.
+        """Integrate one period under tau (2,), N m, saturated at torque_limit and held constant.
 
         Raises PlantDiverged, leaving the state as it was, for a non-finite torque or a step
         whose result is not finite.
         """
         if not np.all(np.isfinite(tau)):
             raise PlantDiverged(f"refusing to integrate a non-finite torque {np.asarray(tau).tolist()}", ns_to_s(self.t_ns))
-        tau = np.asarray(tau, dtype=float)
+        tau = np.clip(np.asarray(tau, dtype=float), -np.asarray(self.sim.torque_limit), np.asarray(self.sim.torque_limit))
         q, dq = step(self.plant, self.q, self.dq, tau, ns_to_s(self.t_ns), ns_to_s(self.dt_ns), self.sim.substeps)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
             raise PlantDiverged(f"the plant diverged in the step from t = {ns_to_s(self.t_ns):.6f} s under tau = {tau.tolist()}", ns_to_s(self.t_ns))
         self.q, self.dq = q, dq
         self.tau = tau
         self.k += 1
+
+
+def safe_torque(params: SimNodeParams, dq: np.ndarray) -> np.ndarray:
+    """The torque the watchdog applies when no valid command is there, N m."""
+    return np.zeros(2) if params.safe_torque == "zero" else -params.safe_damping * dq

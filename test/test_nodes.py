@@ -68,18 +68,22 @@ def test_force_controller_pairs_state_and_wrench_by_exact_stamp():
         p.spin_until(lambda: len(state.msgs) == 1, TIMEOUT, "the force-loop state")
         assert dict(zip(state.msgs[0].name, state.msgs[0].position))["e_f"] == fs.e_f
         assert state.msgs[0].header.frame_id == "rbfln_hji/paper"
-        # Mismatched stamps never pair; the matching wrench then completes step 1.
+        # Mismatched stamps never pair; the matching state then completes step 2, and step 1 stays unanswered.
         js.publish(state_msg(1, Q, DQ))
         wr.publish(m.wrench(2 * DT_NS, f))
         p.spin_for(QUIET)
         assert tau.stamps() == [0]
-        wr.publish(m.wrench(DT_NS, f))
-        p.spin_until(lambda: len(tau.msgs) == 2, TIMEOUT, "the torque for stamp 1")
-        expected, _ = ref.step(ns_to_s(DT_NS), np.array(Q), np.array(DQ), f)
-        assert tau.stamps() == [0, DT_NS]
+        js.publish(state_msg(2, Q, DQ))
+        p.spin_until(lambda: len(tau.msgs) == 2, TIMEOUT, "the torque for stamp 2")
+        expected, _ = ref.step(ns_to_s(2 * DT_NS), np.array(Q), np.array(DQ), f)
+        assert tau.stamps() == [0, 2 * DT_NS]
         assert m.effort(tau.msgs[1]).tolist() == expected.tolist()
+        # A wrench older than the last paired stamp is out of order: refused, no answer.
+        wr.publish(m.wrench(DT_NS, f))
+        p.spin_for(QUIET)
+        assert tau.stamps() == [0, 2 * DT_NS]
         # A repeated request for the last step gets the same answer; the network is not stepped twice.
-        js.publish(state_msg(1, Q, DQ))
+        js.publish(state_msg(2, Q, DQ))
         p.spin_until(lambda: len(tau.msgs) == 3, TIMEOUT, "the repeated answer")
         assert m.effort(tau.msgs[2]).tolist() == expected.tolist()
 
