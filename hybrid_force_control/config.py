@@ -16,6 +16,7 @@ import yaml
 from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.engine import Scenario
 from hybrid_force_control.force import ForceConfig
+from hybrid_force_control.guard import GuardParams
 from hybrid_force_control.mixer import MixerConfig
 from hybrid_force_control.params import ConfigError, build, field_names, param
 from hybrid_force_control.position import PositionConfig
@@ -33,13 +34,40 @@ class RecorderConfig:
     queue_depth: int = param(10000, "subscription queue depth (reliable, keep-last)", 1, 10**7, read_only=True)
 
 
+@dataclass(frozen=True)
+class PlayerConfig:
+    """The bag player's parameters (`ros2 bag play` built on rclpy)."""
+
+    bag_path: str = param("", "bag directory or .mcap file to play (required)", read_only=True)
+    rate: float = param(1.0, "playback speed, a multiple of the recorded timing (> 0)", 1e-3, 1e3)
+    loop: bool = param(False, "start over at start_offset when the bag ends", read_only=True)
+    clock: bool = param(False, "publish /clock from bag time (a recorded /clock is then not replayed)", read_only=True)
+    clock_period: float = param(0.01, "wall time between /clock messages, s", 1e-4, 10.0, read_only=True)
+    topics: tuple = param((), "recorded topics to play; empty plays every topic", read_only=True)
+    remap: tuple = param((), "'old:=new' pairs renaming recorded topics on playback", read_only=True)
+    start_offset: float = param(0.0, "bag time to skip from the start of the bag, s", 0.0, 1e9, read_only=True)
+    start_paused: bool = param(False, "start paused; resume through ~/resume, ~/toggle_paused or ~/set_paused", read_only=True)
+    queue_depth: int = param(1000, "publisher queue depth (keep-last)", 1, 10**7, read_only=True)
+
+    def __post_init__(self) -> None:
+        for rule in self.remap:
+            old, sep, new = rule.partition(":=")
+            if not sep or not old or not new:
+                raise ConfigError(f"remap: {rule!r} is not of the form 'old:=new'")
+
+    def remappings(self) -> dict[str, str]:
+        """{recorded topic: published topic} from remap."""
+        return dict(rule.split(":=", 1) for rule in self.remap)
+
+
 # The dataclasses whose fields each node declares as parameters.
 NODE_PARAMS: dict[str, tuple[type, ...]] = {
-    "sim_node": (ArmParams, ContactParams, DisturbanceParams, SimParams, SimNodeParams),
-    "position_controller": (PositionConfig,),
-    "force_controller": (ForceConfig, ArmParams, RanParams),
-    "torque_mixer": (MixerConfig,),
+    "sim_node": (ArmParams, ContactParams, DisturbanceParams, SimParams, SimNodeParams, GuardParams),
+    "position_controller": (PositionConfig, GuardParams),
+    "force_controller": (ForceConfig, ArmParams, RanParams, GuardParams),
+    "torque_mixer": (MixerConfig, GuardParams),
     "mcap_recorder": (RecorderConfig,),
+    "bag_player": (PlayerConfig,),
 }
 
 # Parameters every rclpy node declares itself.
