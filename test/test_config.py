@@ -5,7 +5,7 @@ import textwrap
 import pytest
 
 from hybrid_force_control.arm import ArmParams
-from hybrid_force_control.config import load_scenario, read_parameter_file
+from hybrid_force_control.config import NODE_PARAMS, load_scenario, read_parameter_file
 from hybrid_force_control.force import ForceConfig
 from hybrid_force_control.mixer import MixerConfig
 from hybrid_force_control.params import ConfigError
@@ -14,7 +14,7 @@ from hybrid_force_control.rbfln import RanParams
 from sim_node.plant import ContactParams, DisturbanceParams
 from sim_node.simulator import SimParams
 
-NODES = ("sim_node", "position_controller", "force_controller", "torque_mixer", "mcap_recorder")
+NODES = tuple(NODE_PARAMS)  # every node of the package
 
 
 @pytest.fixture
