@@ -17,6 +17,7 @@ EXECUTABLES = {
     "force_controller": "hybrid_force_control.force_controller_node:main",
     "torque_mixer": "hybrid_force_control.torque_mixer_node:main",
     "mcap_recorder": "hybrid_force_control.mcap_recorder_node:main",
+    "bag_player": "hybrid_force_control.bag_player_node:main",
 }
 
 
@@ -66,7 +67,7 @@ setup(
         "matplotlib>=3.8,<4",
         "pyyaml>=6",
     ],
-    extras_require={"test": ["pytest>=8", "mcap-ros2-support==0.6.0"]},
+    extras_require={"test": ["pytest>=8", "mcap-ros2-support==0.6.0", "hypothesis>=6"]},
     zip_safe=True,
     maintainer="hybrid_force_control developers",
     maintainer_email="dev@hybrid-force-control.org",

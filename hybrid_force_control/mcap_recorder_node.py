@@ -162,7 +162,7 @@ def main(args: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.02)
     except (ConfigError, BagError) as exc:
         logger.error(str(exc))
-        return 1
+        return 2
     finally:
         if node is not None:
             node.close()

@@ -165,7 +165,7 @@ def test_recorder_without_bag_path_exits_with_error(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 1
+    assert proc.returncode == 2  # a configuration error, as for every node
     assert "bag_path is required" in out
 
 
