@@ -20,9 +20,12 @@ from __future__ import annotations
 
 import heapq
 import importlib
+import io
 import json
 import os
 import re
+import shutil
+import struct
 import sys
 import dataclasses
 from contextlib import contextmanager
@@ -634,3 +637,154 @@ def decode(record: BagRecord) -> Any:
         return deserialize_message(record.data, cls)
     except Exception as exc:  # noqa: BLE001 - rclpy raises plain RuntimeErrors
         raise BagFormatError(f"topic {record.topic}: cannot deserialize a {record.type_name}: {exc}") from exc
+
+
+# ----------------------------------------------------------------------------- recovery
+
+
+def _read_record(opcode: int, body: bytes) -> list[Any]:
+    """The records of one complete top-level record body; a chunk yields its contents.
+
+    Raises whatever the mcap library raises on a damaged body (a chunk's CRC included).
+    """
+    from mcap.data_stream import ReadDataStream
+    from mcap.opcode import Opcode
+    from mcap.records import Chunk, Header, Message
+    from mcap.stream_reader import breakup_chunk
+
+    stream = ReadDataStream(io.BytesIO(body))
+    if opcode == Opcode.CHUNK:
+        return breakup_chunk(Chunk.read(stream), validate_crc=True)
+    readers = {Opcode.HEADER: Header.read, Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read}
+    if opcode == Opcode.MESSAGE:
+        return [Message.read(stream, len(body))]
+    if opcode in readers:
+        return [readers[opcode](stream)]
+    return []  # indexes, metadata, attachments: rebuilt or not needed
+
+
+def _recover_source(path: Path) -> Path:
+    """The .mcap file to recover from a bag directory or an .mcap path."""
+    if path.is_file():
+        return path
+    if not path.is_dir():
+        raise BagError(f"{path}: no such bag (neither a bag directory nor an .mcap file)")
+    files = sorted(path.glob("*.mcap"))
+    if not files:
+        raise BagError(f"{path}: nothing to recover: the directory holds no .mcap file")
+    if len(files) > 1:
+        names = ", ".join(f.name for f in files)
+        raise BagError(f"{path}: holds {len(files)} .mcap files ({names}); recover them one at a time by passing the file")
+    return files[0]
+
+
+def recover(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> Path:
+    """Rewrite a bag whose MCAP file was cut off (no summary, no footer, maybe a partial last
+    chunk) into a new, finalized bag directory; return that directory.
+
+    path : a bag directory holding one .mcap file, or the .mcap file itself.
+    out  : the new bag directory; default ``<path>_recovered`` (for a file, next to it, named
+           after its stem). It must not exist (BagExistsError).
+
+    The file is read record by record from its start and reading stops at the first record
+    that is incomplete or damaged (a short read, a chunk that does not decompress or whose CRC
+    fails, a message on an unknown channel), or at the end of the data section. Every message of
+    every complete chunk before that point is kept, in file order, with its log and publish
+    times and its channel's topic, schema (the stored definition, byte for byte), QoS offers and
+    type hash; a chunk is kept whole or not at all. The new bag gets a fresh summary and
+    metadata.yaml, whose custom_data records ``recovered_from``, ``recovered_bytes`` and
+    ``original_bytes``. Other files of a bag directory (e.g. scenario.yaml) are copied along.
+    Raises BagError if the file is not MCAP, not profile ros2, or holds no complete message.
+    """
+    from mcap.opcode import Opcode
+    from mcap.records import Header, Message
+
+    path = Path(path)
+    source = _recover_source(path)
+    if out is None:
+        out = path.with_name(f"{path.name}_recovered") if path.is_dir() else path.with_name(f"{path.stem}_recovered")
+    out = Path(out)
+    if out.exists():
+        raise BagExistsError(f"{out} exists already; refusing to overwrite it (choose another --out)")
+    size = source.stat().st_size
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    topics: dict[int, str] = {}  # channel id -> topic registered in writer
+    writer: BagWriter | None = None
+    kept = 0  # bytes of the source up to the end of the last complete record
+
+    def register(w: BagWriter, channel: Channel) -> None:
+        schema = schemas[channel.schema_id]
+        if schema.name not in w._schema_ids:  # keep the stored definition, not the installed one
+            w._schema_ids[schema.name] = w._mcap.register_schema(name=schema.name, encoding=schema.encoding, data=schema.data)
+        w.add_topic(
+            channel.topic,
+            schema.name,
+            qos=channel.metadata.get("offered_qos_profiles"),
+            type_hash=channel.metadata.get("topic_type_hash", ""),
+        )
+        topics[channel.id] = channel.topic
+
+    try:
+        with open(source, "rb") as stream:
+            if stream.read(len(_MAGIC)) != _MAGIC:
+                raise BagFormatError(f"{source}: not an MCAP file (it does not start with the MCAP magic)")
+            kept = len(_MAGIC)
+            header_seen = False
+            while True:
+                start = stream.tell()
+                head = stream.read(9)
+                if len(head) < 9:
+                    break  # cut off inside a record's opcode and length
+                opcode, length = struct.unpack("<BQ", head)
+                if opcode in (Opcode.DATA_END, Opcode.FOOTER):
+                    break  # the data section is complete
+                if length > size - start - 9:
+                    break  # cut off inside the record
+                try:
+                    records = _read_record(opcode, stream.read(length))
+                except Exception:  # noqa: BLE001 - a damaged record: what follows cannot be trusted
+                    break
+                if not header_seen:
+                    if not (len(records) == 1 and isinstance(records[0], Header)):
+                        raise BagFormatError(f"{source}: not an MCAP file (its first record is not a header)")
+                    if records[0].profile != "ros2":
+                        raise BagFormatError(f"{source}: MCAP profile is {records[0].profile!r}, not 'ros2'")
+                    header_seen = True
+                # Check the whole record (a chunk) before writing any of it.
+                new_schemas = {r.id: r for r in records if isinstance(r, Schema)}
+                new_channels = {r.id: r for r in records if isinstance(r, Channel)}
+                known_schemas, known_channels = {**schemas, **new_schemas}, {**channels, **new_channels}
+                if any(c.schema_id not in known_schemas for c in new_channels.values()):
+                    break
+                if any(c.message_encoding != SERIALIZATION_FORMAT for c in new_channels.values()):
+                    bad = next(c for c in new_channels.values() if c.message_encoding != SERIALIZATION_FORMAT)
+                    raise BagFormatError(f"{source}: topic {bad.topic} has message encoding {bad.message_encoding!r}, not {SERIALIZATION_FORMAT!r}")
+                messages = [r for r in records if isinstance(r, Message)]
+                if any(msg.channel_id not in known_channels for msg in messages):
+                    break
+                schemas, channels = known_schemas, known_channels
+                if messages and writer is None:
+                    writer = BagWriter(out)
+                    writer.custom_data.update(recovered_from=str(source), original_bytes=str(size))
+                if writer is not None:
+                    for channel in channels.values():
+                        if channel.id not in topics:
+                            register(writer, channel)
+                    for msg in messages:
+                        writer.write(topics[msg.channel_id], msg.data, msg.log_time, msg.publish_time)
+                kept = start + 9 + length
+    finally:
+        if writer is not None:
+            writer.custom_data["recovered_bytes"] = str(kept)
+            writer.close()
+    if writer is None:
+        raise BagError(
+            f"{source}: nothing to recover: no complete chunk with messages in its {size} bytes "
+            "(a recording cut off before its first chunk was written keeps nothing)"
+        )
+    if path.is_dir():
+        for extra in sorted(path.iterdir()):
+            if extra.is_file() and extra.suffix != ".mcap" and extra.name != "metadata.yaml":
+                shutil.copy2(extra, out / extra.name)
+    return out
