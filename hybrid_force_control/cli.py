@@ -15,7 +15,7 @@ from hybrid_force_control.analysis import force_loop_poles, normal_mass
 from hybrid_force_control.config import load_scenario, parse_overrides, scenario_parameters, write_parameter_file
 from hybrid_force_control.engine import Scenario, run, signals
 from hybrid_force_control.metrics import compute
-from hybrid_force_control import play, replay, report
+from hybrid_force_control import bagtools, play, replay, report
 from hybrid_force_control.graph import run_graph
 from hybrid_force_control.params import ConfigError
 from sim_node.simulator import PlantDiverged
@@ -185,6 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_parser(sub)
     report.add_parser(sub)
     play.add_parser(sub)
+    bagtools.add_parser(sub)
     return parser
 
 

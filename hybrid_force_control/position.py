@@ -51,6 +51,9 @@ class PositionConfig:
             raise ConfigError("x_d = wall_x + f_d / wall_stiffness lies outside the arm's reach")
 
 
+SINGULAR_DET = 1e-6  # m^2, |det J| below which the arm counts as singular (det J = l1 l2 sin q2)
+
+
 class PositionController:
     """Stateless joint-space PD of (2.2) with the hybrid split described in the module docstring."""
 
@@ -79,5 +82,7 @@ class PositionController:
         if not self.config.selection:
             return tau
         J = jacobian(self.arm, q)
+        if abs(J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]) < SINGULAR_DET:
+            return tau  # stretched or folded arm: no Cartesian split exists, (2.2) as it is
         F = solve2(J.T, tau)  # Cartesian force that tau exerts at the tool
         return J.T @ np.array([0.0, F[1]])

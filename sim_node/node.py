@@ -172,8 +172,18 @@ class SimNode(Node):
         reason = m.check_torque(msg, self.names, self.params.get(GuardParams))
         t_ns = m.stamp_ns(msg)
         if not reason and self.node_params.mode == "realtime":
-            reason = "stale_stamp" if self.latest and t_ns <= self.latest[0] else ("future_stamp" if t_ns > self.sim.t_ns else None)
+            if self.latest and t_ns == self.latest[0]:
+                return  # a repeat of the newest command
+            min_period = m.seconds_to_ns(self.params.get(GuardParams).min_input_period)
+            if self.latest and t_ns < self.latest[0]:
+                reason = "stale_stamp"
+            elif self.latest and t_ns - self.latest[0] < min_period:
+                reason = "too_frequent"
+            elif t_ns > self.sim.t_ns:
+                reason = "future_stamp"
         elif not reason:
+            if self.sim.k > 0 and t_ns == self.sim.t_ns - self.sim.dt_ns:
+                return  # a repeat of the command just applied (its state was published again)
             reason = "stale_stamp" if t_ns < self.sim.t_ns else ("future_stamp" if t_ns > self.sim.t_ns else None)
         if reason:
             self.diag.reject(m.TOPIC_COMMAND, reason, f"stamp {t_ns} ns at step {self.sim.t_ns} ns")
