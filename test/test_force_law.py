@@ -230,3 +230,28 @@ def test_position_target_out_of_reach_is_clamped_not_fatal():
     tau_p = PositionController(cfg).step(0.0, q, np.zeros(2))
     assert np.all(np.isfinite(tau_p))
     assert abs(np.linalg.solve(jacobian(arm, q).T, tau_p)[0]) < 1e-9 * max(1.0, np.abs(tau_p).max())
+
+
+def test_wrench_low_pass_filter_is_first_order():
+    """With wrench_cutoff_hz, a force step reaches the loop as 1 - (1 - a)^k, a = dt / (dt + 1 / (2 pi fc))."""
+    dt, fc = 0.001, 20.0
+    cfg = ForceConfig(controller="pd", wrench_cutoff_hz=fc)
+    ctrl = ForceController(cfg, ArmParams(), RanParams())
+    q, dq = np.array([0.45, -1.05]), np.zeros(2)
+    ctrl.step(0.0, q, dq, np.array([0.0, 0.0]))
+    a = dt / (dt + 1.0 / (2.0 * np.pi * fc))
+    for k in range(1, 6):
+        _, fs = ctrl.step(k * dt, q, dq, np.array([10.0, 0.0]))
+        assert fs.e_f + cfg.f_d == pytest.approx(10.0 * (1.0 - (1.0 - a) ** k), rel=1e-12)
+
+
+def test_no_network_growth_or_learning_on_an_impact():
+    """Above learning_max_error the RBFLN neither grows nor learns; below it, it does."""
+    cfg = ForceConfig(learning_law="adaptive", learning_max_error=20.0)
+    q, dq = np.array([0.45, -1.05]), np.array([0.5, -0.5])
+    for f_x, grows in ((100.0, False), (-5.0, True)):
+        ctrl = ForceController(cfg, ArmParams(), RanParams())
+        for k in range(5):
+            ctrl.step(k * 0.001, q + 0.1 * k, dq, np.array([f_x, 0.0]))
+        assert (ctrl.net.n_units > 0) == grows
+        assert bool(np.any(ctrl.net.V != 0.0)) == grows
