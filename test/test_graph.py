@@ -174,7 +174,8 @@ def test_realtime_mode_runs_on_the_wall_clock(tmp_path):
     late commands are on this machine is a benchmark's business (README, "Real-time mode").
     """
     bag = tmp_path / "rt"
-    soft = ["sim_node.dt=0.01", "sim_node.start_y=0.5", "sim_node.start_x=1.6667", "position_controller.kp=[200.0, 200.0]",
+    # A long command timeout keeps the watchdog out of it, so every applied torque is a command.
+    soft = ["sim_node.dt=0.01", "sim_node.command_timeout=2.0", "sim_node.start_y=0.5", "sim_node.start_x=1.6667", "position_controller.kp=[200.0, 200.0]",
             "position_controller.kv=[30.0, 30.0]", "force_controller.pd_p=5.0", "force_controller.pd_d=0.5"]
     r = hfc("run", str(PAPER["pd"]), "--bag", str(bag), "--mode", "realtime", "--duration", "2.0", "--json", *(a for s in soft for a in ("--set", s)))
     assert r.returncode == 0, r.stderr
