@@ -14,13 +14,19 @@ C is the Christoffel form, so dM/dt - 2C is skew-symmetric. Forward kinematics
 r = [l1 c1 + l2 c12, l1 s1 + l2 s12], J = dr/dq, and the Cartesian (operational-space) terms
 of (2.5): M_r = J^-T M J^-1, C_r = J^-T (C - M J^-1 dJ) J^-1, G_r = J^-T g.
 
-Every function broadcasts over leading axes: q of shape (..., 2) gives M of shape (..., 2, 2).
+The step functions of the core use the component forms (`trig`, `tool`, `kinematics`, `inertia_terms`,
+`normal_rows`, `ik`), written on scalars with an Ops of hybrid_force_control.lanes so that they
+run on Python floats for one run and on arrays for a batch. The matrix forms below them
+(`inertia`, `jacobian`, `cartesian_dynamics`, ...) are built from the same components and
+broadcast over leading axes: q of shape (..., 2) gives M of shape (..., 2, 2).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+
+from hybrid_force_control.lanes import SCALAR, VECTOR, Ops
 
 from hybrid_force_control.params import param
 
@@ -42,6 +48,102 @@ class ArmParams:
     gravity: float = param(0.0, "gravity along -y of the arm plane; 0 for the paper's horizontal plane, m/s^2", 0.0, 20.0)
 
 
+# Component forms: scalars (floats or batch arrays) in, scalars out.
+
+def trig(q1, q2, ops: Ops = SCALAR) -> tuple:
+    """(s1, c1, s12, c12, s2, c2): sines and cosines of q1, q1 + q2 and q2."""
+    s1, c1 = ops.sin(q1), ops.cos(q1)
+    q12 = q1 + q2
+    s12, c12 = ops.sin(q12), ops.cos(q12)
+    return s1, c1, s12, c12, s12 * c1 - c12 * s1, c12 * c1 + s12 * s1
+
+
+def tool(p: ArmParams, s1, c1, s12, c12) -> tuple:
+    """(x, y, j00, j01, j10, j11): tool position r, m, and the Jacobian J = dr/dq, m/rad."""
+    a, b = p.l1 * c1, p.l2 * c12
+    c, d = p.l1 * s1, p.l2 * s12
+    return a + b, c + d, -c - d, -d, a + b, b
+
+
+def kinematics(p: ArmParams, q1, q2, ops: Ops = SCALAR) -> tuple:
+    """(x, y, j00, j01, j10, j11) of `tool` straight from the joint angles."""
+    q12 = q1 + q2
+    a, b = p.l1 * ops.cos(q1), p.l2 * ops.cos(q12)
+    c, d = p.l1 * ops.sin(q1), p.l2 * ops.sin(q12)
+    return a + b, c + d, -c - d, -d, a + b, b
+
+
+def inertia_terms(p: ArmParams, c2) -> tuple:
+    """(m11, m12, m22) of M(q), kg m^2."""
+    m2l2 = p.m2 * p.l2 * p.l2
+    m12 = m2l2 + p.m2 * p.l1 * p.l2 * c2
+    return (p.m1 + p.m2) * p.l1 * p.l1 + m2l2 + 2.0 * p.m2 * p.l1 * p.l2 * c2, m12, m2l2
+
+
+def coriolis_h(p: ArmParams, s2):
+    """h = m2 l1 l2 sin q2 of C(q, dq), kg m^2."""
+    return p.m2 * p.l1 * p.l2 * s2
+
+
+def gravity_terms(p: ArmParams, c1, c12) -> tuple:
+    """(g1, g2) of g(q), N m."""
+    g2 = p.gravity * p.m2 * p.l2 * c12
+    return p.gravity * (p.m1 + p.m2) * p.l1 * c1 + g2, g2
+
+
+def normal_rows(p: ArmParams, q1, q2, dq1, dq2, ops: Ops = SCALAR) -> tuple:
+    """The normal (x) rows of (2.5) and the Jacobian, without forming a matrix.
+
+    Returns (mr0, mr1, cr0, cr1, g_r, J) with [mr0, mr1] = n^T M_r, [cr0, cr1] = n^T C_r,
+    g_r = n^T G_r for n = [1, 0], and J = (j00, j01, j10, j11). With u = J^-1 n, a = M u:
+    n^T M_r = a^T J^-1, n^T C_r = (u^T C - n^T M_r dJ) J^-1, g_r = u . g.
+    """
+    s1, c1, s12, c12, s2, c2 = trig(q1, q2, ops)
+    _, _, j00, j01, j10, j11 = tool(p, s1, c1, s12, c12)
+    det = j00 * j11 - j01 * j10
+    i00, i01, i10, i11 = j11 / det, -j01 / det, -j10 / det, j00 / det  # J^-1
+    m11, m12, m22 = inertia_terms(p, c2)
+    a0, a1 = m11 * i00 + m12 * i10, m12 * i00 + m22 * i10
+    mr0, mr1 = a0 * i00 + a1 * i10, a0 * i01 + a1 * i11
+    h = coriolis_h(p, s2)
+    dq12 = dq1 + dq2
+    # dJ/dt
+    e00 = -p.l1 * c1 * dq1 - p.l2 * c12 * dq12
+    e01 = -p.l2 * c12 * dq12
+    e10 = -p.l1 * s1 * dq1 - p.l2 * s12 * dq12
+    e11 = -p.l2 * s12 * dq12
+    # u^T C with C = [[-h dq2, -h dq12], [h dq1, 0]]
+    uc0 = -h * dq2 * i00 + h * dq1 * i10
+    uc1 = -h * dq12 * i00
+    r0 = uc0 - (mr0 * e00 + mr1 * e10)
+    r1 = uc1 - (mr0 * e01 + mr1 * e11)
+    g1, g2 = gravity_terms(p, c1, c12)
+    return mr0, mr1, r0 * i00 + r1 * i10, r0 * i01 + r1 * i11, i00 * g1 + i10 * g2, (j00, j01, j10, j11)
+
+
+def ik(p: ArmParams, x, y, elbow_sign: float, ops: Ops = SCALAR) -> tuple:
+    """(q1, q2) that put the tool at (x, y); elbow_sign -1 for "up" (q2 <= 0), +1 for "down".
+
+    On floats, raises ValueError when the point is out of reach; on a batch, those lanes are NaN.
+    """
+    c2 = (x * x + y * y - p.l1 * p.l1 - p.l2 * p.l2) / (2.0 * p.l1 * p.l2)
+    if ops is SCALAR and abs(c2) > 1.0:
+        raise ValueError(f"target {[x, y]} is out of the arm's reach")
+    q2 = elbow_sign * ops.acos(c2)
+    return ops.atan2(y, x) - ops.atan2(p.l2 * ops.sin(q2), p.l1 + p.l2 * ops.cos(q2)), q2
+
+
+ELBOW_SIGN = {"up": -1.0, "down": 1.0}
+
+
+def elbow_sign(elbow: str) -> float:
+    if elbow not in ELBOW_SIGN:
+        raise ValueError(f"elbow must be 'up' or 'down', not {elbow!r}")
+    return ELBOW_SIGN[elbow]
+
+
+# Matrix forms, for analysis and tests: (..., 2) and (..., 2, 2) arrays.
+
 def vec2(a, b) -> np.ndarray:
     """Two broadcastable entries as (..., 2); single values take a fast path."""
     if np.ndim(a) == 0 and np.ndim(b) == 0:
@@ -62,46 +164,42 @@ def mat2(a, b, c, d) -> np.ndarray:
     return out
 
 
+def _trig(q: np.ndarray) -> tuple:
+    return trig(np.asarray(q)[..., 0], np.asarray(q)[..., 1], VECTOR)
+
+
 def inertia(p: ArmParams, q: np.ndarray) -> np.ndarray:
     """M(q) : (..., 2, 2), kg m^2, symmetric positive definite."""
-    c2 = np.cos(q[..., 1])
-    m12 = p.m2 * p.l2**2 + p.m2 * p.l1 * p.l2 * c2
-    m11 = (p.m1 + p.m2) * p.l1**2 + p.m2 * p.l2**2 + 2.0 * p.m2 * p.l1 * p.l2 * c2
-    return mat2(m11, m12, m12, p.m2 * p.l2**2)
+    m11, m12, m22 = inertia_terms(p, _trig(q)[5])
+    return mat2(m11, m12, m12, m22)
 
 
 def coriolis(p: ArmParams, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
     """C(q, dq) : (..., 2, 2), kg m^2/s, such that C dq is the Coriolis/centrifugal torque."""
-    h = p.m2 * p.l1 * p.l2 * np.sin(q[..., 1])
+    h = coriolis_h(p, _trig(q)[4])
     return mat2(-h * dq[..., 1], -h * (dq[..., 0] + dq[..., 1]), h * dq[..., 0], 0.0)
 
 
 def gravity_torque(p: ArmParams, q: np.ndarray) -> np.ndarray:
     """g(q) : (..., 2), N m."""
-    c1 = np.cos(q[..., 0])
-    c12 = np.cos(q[..., 0] + q[..., 1])
-    g2 = p.gravity * p.m2 * p.l2 * c12
-    return vec2(p.gravity * (p.m1 + p.m2) * p.l1 * c1 + g2, g2)
+    _, c1, _, c12, _, _ = _trig(q)
+    return vec2(*gravity_terms(p, c1, c12))
 
 
 def forward_kinematics(p: ArmParams, q: np.ndarray) -> np.ndarray:
     """End-effector position r : (..., 2), m."""
-    q12 = q[..., 0] + q[..., 1]
-    return vec2(p.l1 * np.cos(q[..., 0]) + p.l2 * np.cos(q12), p.l1 * np.sin(q[..., 0]) + p.l2 * np.sin(q12))
+    return vec2(*tool(p, *_trig(q)[:4])[:2])
 
 
 def jacobian(p: ArmParams, q: np.ndarray) -> np.ndarray:
     """J(q) = dr/dq : (..., 2, 2), m/rad."""
-    q12 = q[..., 0] + q[..., 1]
-    s1, c1, s12, c12 = np.sin(q[..., 0]), np.cos(q[..., 0]), np.sin(q12), np.cos(q12)
-    return mat2(-p.l1 * s1 - p.l2 * s12, -p.l2 * s12, p.l1 * c1 + p.l2 * c12, p.l2 * c12)
+    return mat2(*tool(p, *_trig(q)[:4])[2:])
 
 
 def jacobian_dot(p: ArmParams, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
     """dJ/dt(q, dq) : (..., 2, 2), m/(rad s)."""
-    q12 = q[..., 0] + q[..., 1]
+    s1, c1, s12, c12, _, _ = _trig(q)
     dq12 = dq[..., 0] + dq[..., 1]
-    s1, c1, s12, c12 = np.sin(q[..., 0]), np.cos(q[..., 0]), np.sin(q12), np.cos(q12)
     return mat2(
         -p.l1 * c1 * dq[..., 0] - p.l2 * c12 * dq12,
         -p.l2 * c12 * dq12,
@@ -117,26 +215,26 @@ def inverse_kinematics(p: ArmParams, r: np.ndarray, elbow: str = "up") -> np.nda
     for a tool reaching along +x); "down" takes q2 >= 0.
     Raises ValueError when r is out of reach.
     """
-    if elbow not in ("up", "down"):
-        raise ValueError(f"elbow must be 'up' or 'down', not {elbow!r}")
+    sign = elbow_sign(elbow)
+    r = np.asarray(r, dtype=float)
     x, y = r[..., 0], r[..., 1]
-    c2 = (x * x + y * y - p.l1**2 - p.l2**2) / (2.0 * p.l1 * p.l2)
-    if np.any(np.abs(c2) > 1.0):
-        raise ValueError(f"target {np.asarray(r).tolist()} is out of the arm's reach")
-    q2 = np.arccos(c2) * (-1.0 if elbow == "up" else 1.0)
-    q1 = np.arctan2(y, x) - np.arctan2(p.l2 * np.sin(q2), p.l1 + p.l2 * np.cos(q2))
-    return vec2(q1, q2)
+    if np.any(np.abs((x * x + y * y - p.l1**2 - p.l2**2) / (2.0 * p.l1 * p.l2)) > 1.0):
+        raise ValueError(f"target {r.tolist()} is out of the arm's reach")
+    return vec2(*ik(p, x, y, sign, VECTOR))
 
 
-def clamp_to_reach(p: ArmParams, r: np.ndarray, margin: float = 1e-3) -> np.ndarray:
-    """r : (2,), m, moved radially into the annulus |l1 - l2| + margin <= |r| <= l1 + l2 - margin."""
-    radius = float(np.hypot(r[0], r[1]))
+def clamp_to_reach(p: ArmParams, x, y, ops: Ops = SCALAR, margin: float = 1e-3) -> tuple:
+    """(x, y), m, moved radially into the annulus |l1 - l2| + margin <= |r| <= l1 + l2 - margin."""
+    radius = ops.hypot(x, y)
     lo, hi = abs(p.l1 - p.l2) + margin, p.l1 + p.l2 - margin
-    if lo <= radius <= hi:
-        return r
-    if radius == 0.0:
-        return np.array([lo, 0.0])
-    return r * (min(max(radius, lo), hi) / radius)
+    if ops is SCALAR:  # the common case, without the batch's masks
+        if lo <= radius <= hi:
+            return x, y
+        if radius == 0.0:
+            return lo, 0.0
+    scale = ops.minimum(ops.maximum(radius, lo), hi) / ops.maximum(radius, 1e-300)
+    at_origin = radius == 0.0
+    return ops.where(at_origin, lo, x * scale), ops.where(at_origin, 0.0, y * scale)
 
 
 def solve2(A: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from typing import Callable
 import numpy as np
 
 from hybrid_force_control.arm import ArmParams
-from hybrid_force_control.force import ForceConfig, ForceController
+from hybrid_force_control.force import ForceConfig, ForceController, ForceState
 from hybrid_force_control.metrics import Signals
 from hybrid_force_control.mixer import Mixer, MixerConfig
 from hybrid_force_control.position import PositionConfig, PositionController
@@ -72,28 +72,43 @@ class ClosedLoop:
         self.mixer = Mixer(scenario.mixer)
 
 
+PROGRESS_EVERY = 100  # steps between two progress calls
+
+
 def run(scenario: Scenario, progress: Callable[[int, int], None] | None = None) -> Run:
     """Run the scenario for sim.duration and return every signal."""
     loop = ClosedLoop(scenario)
+    sim, position, force, mixer = loop.sim, loop.position, loop.force, loop.mixer
     n = scenario.sim.steps
-    cols: dict[str, list] = {k: [] for k in Run.__dataclass_fields__}
+    rows = []
     for k in range(n):
-        m = loop.sim.measure()
+        m = sim.measure()
         t = ns_to_s(m.t_ns)
-        tau_p = loop.position.step(t, m.q, m.dq)
-        tau_f, fs = loop.force.step(t, m.q, m.dq, m.f)
-        tau = loop.mixer.step(t, tau_p, tau_f)
-        for name, value in (
-            ("t_ns", m.t_ns), ("q", m.q), ("dq", m.dq), ("r", m.r), ("f", m.f),
-            ("r_d", loop.position.desired(t)[0]), ("tau_p", tau_p), ("tau_f", tau_f), ("tau", tau),
-            ("e_f", fs.e_f), ("de_f", fs.de_f), ("x2", fs.x2), ("nn_output", fs.nn_output),
-            ("n_units", fs.n_units), ("in_contact", fs.in_contact), ("U", fs.U),
-        ):
-            cols[name].append(value)
-        loop.sim.advance(tau)
-        if progress is not None:
+        tau_p = position.step(t, m.q, m.dq)
+        tau_f, fs = force.step(t, m.q, m.dq, m.f)
+        tau = mixer.step(t, tau_p, tau_f)
+        rows.append((m, position.desired(t)[0], tau_p, tau_f, tau, fs))
+        sim.advance(tau)
+        if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == n):
             progress(k + 1, n)
-    return Run(**{k: np.asarray(v) for k, v in cols.items()})
+    return run_from_rows(rows)
+
+
+def run_from_rows(rows: list) -> Run:
+    """A Run from (Measurement, r_d, tau_p, tau_f, tau, ForceState) per step; floats or batch arrays."""
+    ms, r_d, tau_p, tau_f, tau, fs = zip(*rows) if rows else ((),) * 6
+    fields = ForceState._fields
+    states = dict(zip(fields, zip(*fs))) if fs else {f: () for f in fields}
+    pair = lambda values: np.asarray(values, dtype=float).reshape(len(rows), 2, -1).squeeze(-1) if len(rows) else np.zeros((0, 2))  # noqa: E731
+    return Run(
+        t_ns=np.array([m.t_ns for m in ms], dtype=np.int64),
+        q=pair([m.q for m in ms]), dq=pair([m.dq for m in ms]), r=pair([m.r for m in ms]), f=pair([m.f for m in ms]),
+        r_d=pair(r_d), tau_p=pair(tau_p), tau_f=pair(tau_f), tau=pair(tau),
+        e_f=np.asarray(states["e_f"], dtype=float), de_f=np.asarray(states["de_f"], dtype=float),
+        x2=np.asarray(states["x2"], dtype=float), nn_output=np.asarray(states["nn_output"], dtype=float),
+        n_units=np.asarray(states["n_units"]), in_contact=np.asarray(states["in_contact"], dtype=bool),
+        U=np.asarray(states["U"], dtype=float),
+    )
 
 
 def signals(run: Run, scenario: Scenario) -> Signals:

@@ -49,9 +49,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import numpy as np
+import math
 
-from hybrid_force_control.arm import ArmParams, cartesian_dynamics, jacobian
+from hybrid_force_control.arm import ArmParams, normal_rows
+from hybrid_force_control.lanes import SCALAR, Ops
 from hybrid_force_control.params import ConfigError, param
 from hybrid_force_control.rbfln import RanParams, Rbfln
 
@@ -104,16 +105,21 @@ class ForceState(NamedTuple):
 
 
 class ForceController:
-    """The force loop of the module docstring. Holds the network; step() advances it by dt."""
+    """The force loop of the module docstring. Holds the network; step() advances it by dt.
 
-    def __init__(self, config: ForceConfig, arm: ArmParams, ran: RanParams) -> None:
-        self.net = Rbfln(ran)
+    step() runs on floats, or with ops = VECTOR and a batch network (hybrid_force_control.batch)
+    on arrays over a batch of runs; the state-dependent branches are `where`s and lane masks.
+    """
+
+    def __init__(self, config: ForceConfig, arm: ArmParams, ran: RanParams, ops: Ops = SCALAR, net=None) -> None:
+        self.ops = ops
+        self.net = Rbfln(ran) if net is None else net
         self.reconfigure(config, arm, ran)
         self.t_prev: float | None = None  # s; the learning step is the time since the last call
-        self.dr_prev = np.zeros(2)  # m/s, tool velocity at the last call
+        self.dr_prev = (0.0, 0.0)  # m/s, tool velocity at the last call
         self.U_prev = 0.0  # N, normal force commanded at the last call
         self.nn_prev = 0.0  # N, network output at the last call
-        self.f_filtered: float | None = None  # N, the (filtered) normal force of the last call
+        self.f_filtered = None  # N, the (filtered) normal force of the last call
 
     def reconfigure(self, config: ForceConfig, arm: ArmParams, ran: RanParams) -> None:
         """Take new parameters between two steps; the network keeps what it has learnt."""
@@ -121,55 +127,50 @@ class ForceController:
             raise ValueError("max_units cannot change while the network runs")
         self.config = config
         self.arm = arm
-        self.net.ran = ran
-        self.net.scale = np.asarray(ran.input_scale, dtype=float)
+        self.net.configure(ran)
         self.robust_gain = 1.0 / (2.0 * config.gamma**2) + config.theta  # (3.7)
         adaptive = config.learning_law == "adaptive"
         self.gain_w = config.gain_w if adaptive else 0.0
         self.gain_v = config.gain_v if adaptive else 0.0
 
-    def step(self, t: float, q: np.ndarray, dq: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, ForceState]:
-        """tau_f : (2,), N m, and the loop's signals, for time t (s), q (2,) rad, dq (2,) rad/s and
-        the measured wrench on the wall f (2,), N."""
-        c = self.config
+    def step(self, t: float, q: tuple, dq: tuple, f: tuple) -> tuple[tuple, ForceState]:
+        """tau_f = (tau1, tau2), N m, and the loop's signals, for time t (s), q = (q1, q2), rad,
+        dq, rad/s, and the measured wrench on the wall f = (f_x, f_y), N."""
+        c, ops, net = self.config, self.ops, self.net
         k_e = c.wall_stiffness
         dt = 0.0 if self.t_prev is None else max(t - self.t_prev, 0.0)
         self.t_prev = t
-        J = jacobian(self.arm, q)
-        dr = J @ dq
-        dx = float(dr[0])
-        f_n = float(f[0])
+        (q1, q2), (v1, v2) = q, dq
+        mr0, mr1, cr0, cr1, g_r, (j00, j01, j10, j11) = normal_rows(self.arm, q1, q2, v1, v2, ops)
+        dx, dy = j00 * v1 + j01 * v2, j10 * v1 + j11 * v2
+        f_n = f[0]
         if c.wrench_cutoff_hz > 0.0 and self.f_filtered is not None:
-            f_n = self.f_filtered + dt / (dt + 1.0 / (2.0 * np.pi * c.wrench_cutoff_hz)) * (f_n - self.f_filtered)
+            f_n = self.f_filtered + dt / (dt + 1.0 / (2.0 * math.pi * c.wrench_cutoff_hz)) * (f_n - self.f_filtered)
         self.f_filtered = f_n
         e_f = f_n - c.f_d  # (2.6); f_d is constant, so df_d = ddf_d = 0
         de_f = k_e * dx
         x2 = de_f + c.alpha * e_f  # (2.8)
-        in_contact = c.contact_transition == "none" or f_n > c.contact_threshold
-        M_r, C_r, G_r = cartesian_dynamics(self.arm, q, dq)
-        m_r, c_r, g_r = float(M_r[0, 0]), float(C_r[0, 0]), float(G_r[0])
-        nn = 0.0
-        if not in_contact:
-            U = m_r * c.approach_gain * (c.approach_speed - dx) + g_r
-        elif c.controller == "pd":
+        in_contact = True if c.contact_transition == "none" else f_n > c.contact_threshold
+        U_approach = mr0 * c.approach_gain * (c.approach_speed - dx) + g_r
+        nn = 0.0 * e_f
+        if c.controller == "pd":
             U = c.f_d - c.pd_p * e_f - c.pd_d * de_f
         else:
-            X = np.concatenate((q, dq))
-            phi, X_aug, dist = self.net.features(X)
-            nn = self.net.output(phi, X_aug)
+            X = (q1, q2, v1, v2)
+            phi, nearest = net.features(X)
+            nn = net.output(phi, X)
             delta = g_r + c.f_d  # Delta of (2.7) with constant f_d
-            omega = (m_r / k_e) * c.alpha * de_f + (c_r / k_e) * c.alpha * e_f
+            omega = (mr0 / k_e) * c.alpha * de_f + (cr0 / k_e) * c.alpha * e_f
             U = -(k_e - 1.0) * e_f + delta - nn - omega - self.robust_gain * x2 / k_e  # (3.7)
-            learning = abs(e_f) <= c.learning_max_error  # no wind-up on an impact
-            if learning:
-                self.net.learn(phi, X_aug, x2 / k_e, self.gain_w, self.gain_v, c.eta_w, c.lambda_v, dt)  # (3.6)
-            if learning and dt > 0.0:
+            learning = in_contact & (ops.abs(e_f) <= c.learning_max_error)  # no wind-up on an impact
+            net.learn(phi, X, x2 / k_e, self.gain_w, self.gain_v, c.eta_w, c.lambda_v, dt, learning)  # (3.6)
+            if dt > 0.0:
                 # The network's error: omega_r over the last period from the normal row of (2.4),
                 # with the tool acceleration by backward difference, minus what it predicted.
-                ddr = (dr - self.dr_prev) / dt
-                omega_r = float(M_r[0] @ ddr + C_r[0] @ dr) + g_r + f_n - self.U_prev
-                self.net.grow(X, dist, omega_r - self.nn_prev, t)
-            self.net.prune(phi)
-        self.dr_prev, self.U_prev, self.nn_prev = dr, U, nn
-        tau_f = J.T @ np.array([U, 0.0])
-        return tau_f, ForceState(e_f, de_f, x2, nn, self.net.n_units, in_contact, U)
+                omega_r = mr0 * (dx - self.dr_prev[0]) / dt + mr1 * (dy - self.dr_prev[1]) / dt + cr0 * dx + cr1 * dy + g_r + f_n - self.U_prev
+                net.grow(X, nearest, omega_r - self.nn_prev, t, learning)
+            net.prune(phi, in_contact)
+            nn = ops.where(in_contact, nn, 0.0)
+        U = ops.where(in_contact, U, U_approach)
+        self.dr_prev, self.U_prev, self.nn_prev = (dx, dy), U, nn
+        return (j00 * U, j01 * U), ForceState(e_f, de_f, x2, nn, net.n_units, in_contact, U)

@@ -63,9 +63,9 @@ def joint_state(t_ns: int, names: Sequence[str], q: np.ndarray, dq: np.ndarray, 
     msg = JointState()
     msg.header.stamp = to_time(t_ns)
     msg.name = list(names)
-    msg.position = q.tolist()
-    msg.velocity = dq.tolist()
-    msg.effort = tau.tolist()
+    msg.position = [float(q[0]), float(q[1])]
+    msg.velocity = [float(dq[0]), float(dq[1])]
+    msg.effort = [float(tau[0]), float(tau[1])]
     return msg
 
 
@@ -74,7 +74,7 @@ def torque(t_ns: int, names: Sequence[str], tau: np.ndarray) -> JointState:
     msg = JointState()
     msg.header.stamp = to_time(t_ns)
     msg.name = list(names)
-    msg.effort = tau.tolist()
+    msg.effort = [float(tau[0]), float(tau[1])]
     return msg
 
 
@@ -105,18 +105,18 @@ def force_state(t_ns: int, s: ForceState, controller: str, learning_law: str) ->
     return msg
 
 
-def joint_arrays(msg: JointState) -> tuple[np.ndarray, np.ndarray]:
+def joint_arrays(msg: JointState) -> tuple[tuple, tuple]:
     """(q, dq) : (2,) each, from a JointState, in the message's joint order."""
-    return np.array(msg.position, dtype=float), np.array(msg.velocity, dtype=float)
+    return tuple(msg.position), tuple(msg.velocity)
 
 
-def effort(msg: JointState) -> np.ndarray:
-    return np.array(msg.effort, dtype=float)
+def effort(msg: JointState) -> tuple:
+    return tuple(msg.effort)
 
 
-def force_vector(msg: WrenchStamped) -> np.ndarray:
+def force_vector(msg: WrenchStamped) -> tuple:
     """f : (2,), N, the planar force of a WrenchStamped."""
-    return np.array([msg.wrench.force.x, msg.wrench.force.y])
+    return (msg.wrench.force.x, msg.wrench.force.y)
 
 
 def seconds_to_ns(s: float) -> int:

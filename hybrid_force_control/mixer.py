@@ -9,8 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
+from hybrid_force_control.lanes import SCALAR, Ops, clip
 from hybrid_force_control.params import param
 
 
@@ -28,19 +27,23 @@ class MixerConfig:
 class Mixer:
     """Sums the two torques and applies the limits; remembers the last command for the rate limit."""
 
-    def __init__(self, config: MixerConfig) -> None:
+    def __init__(self, config: MixerConfig, ops: Ops = SCALAR) -> None:
         self.config = config
-        self.limit = np.asarray(config.torque_limit)
-        self.tau_prev: np.ndarray | None = None
+        self.ops = ops
+        self.limit = tuple(float(v) for v in config.torque_limit)
+        self.tau_prev: tuple | None = None
         self.t_prev: float | None = None
 
-    def step(self, t: float, tau_p: np.ndarray, tau_f: np.ndarray) -> np.ndarray:
-        """tau : (2,), N m, for time t (s)."""
-        tau = tau_p + tau_f
+    def step(self, t: float, tau_p: tuple, tau_f: tuple) -> tuple:
+        """tau = (tau1, tau2), N m, for time t (s)."""
+        ops = self.ops
+        tau1, tau2 = tau_p[0] + tau_f[0], tau_p[1] + tau_f[1]
         rate = self.config.torque_rate_limit
         if rate > 0.0 and self.tau_prev is not None and t > self.t_prev:
             step = rate * (t - self.t_prev)
-            tau = self.tau_prev + np.clip(tau - self.tau_prev, -step, step)
-        tau = np.clip(tau, -self.limit, self.limit)
+            prev1, prev2 = self.tau_prev
+            tau1, tau2 = prev1 + clip(ops, tau1 - prev1, -step, step), prev2 + clip(ops, tau2 - prev2, -step, step)
+        lim1, lim2 = self.limit
+        tau = (clip(ops, tau1, -lim1, lim1), clip(ops, tau2, -lim2, lim2))
         self.tau_prev, self.t_prev = tau, t
         return tau

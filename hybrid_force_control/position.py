@@ -23,9 +23,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from hybrid_force_control.arm import ArmParams, clamp_to_reach, forward_kinematics, inverse_kinematics, jacobian, solve2
+from hybrid_force_control.arm import ArmParams, clamp_to_reach, elbow_sign, ik, kinematics
+from hybrid_force_control.lanes import SCALAR, Ops
 from hybrid_force_control.params import ConfigError, param
 
 
@@ -55,34 +54,46 @@ SINGULAR_DET = 1e-6  # m^2, |det J| below which the arm counts as singular (det 
 
 
 class PositionController:
-    """Stateless joint-space PD of (2.2) with the hybrid split described in the module docstring."""
+    """Stateless joint-space PD of (2.2) with the hybrid split described in the module docstring.
 
-    def __init__(self, config: PositionConfig) -> None:
+    step() runs on floats, or with ops = VECTOR on arrays over a batch of runs.
+    """
+
+    def __init__(self, config: PositionConfig, ops: Ops = SCALAR) -> None:
         self.config = config
+        self.ops = ops
         self.arm = ArmParams(l1=config.l1, l2=config.l2)
-        self.kp = np.asarray(config.kp)
-        self.kv = np.asarray(config.kv)
+        self.kp = tuple(float(v) for v in config.kp)
+        self.kv = tuple(float(v) for v in config.kv)
+        self.sign = elbow_sign(config.elbow)
         self.x_d = config.wall_x + config.f_d / config.wall_stiffness
 
-    def desired(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """r_d(t) : (2,), m and dr_d(t) : (2,), m/s."""
+    def desired(self, t: float) -> tuple[tuple, tuple]:
+        """r_d(t) = (x, y), m and dr_d(t), m/s."""
         c = self.config
-        return np.array([self.x_d, c.y_d0 + c.y_d_rate * t]), np.array([0.0, c.y_d_rate])
+        return (self.x_d, c.y_d0 + c.y_d_rate * t), (0.0, c.y_d_rate)
 
-    def step(self, t: float, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """tau_p : (2,), N m, for time t (s), joint angles q (2,) rad and rates dq (2,) rad/s."""
-        r_d, dr_d = self.desired(t)
+    def step(self, t: float, q: tuple, dq: tuple) -> tuple:
+        """tau_p = (tau1, tau2), N m, for time t (s), joint angles q = (q1, q2), rad and rates dq, rad/s."""
+        ops, arm = self.ops, self.arm
+        (q1, q2), (v1, v2) = q, dq
+        (x_d, y_d), (dx_d, dy_d) = self.desired(t)
+        x, _, j00, j01, j10, j11 = kinematics(arm, q1, q2, ops)
         if self.config.selection:  # the normal axis is the force loop's: no x error for the PD
-            J = jacobian(self.arm, q)
-            r_d = clamp_to_reach(self.arm, np.array([forward_kinematics(self.arm, q)[0], r_d[1]]))
-            dr_d = np.array([float(J[0] @ dq), dr_d[1]])
-        q_d = inverse_kinematics(self.arm, r_d, self.config.elbow)
-        dq_d = solve2(jacobian(self.arm, q_d), dr_d)
-        tau = -self.kp * (q - q_d) - self.kv * (dq - dq_d)  # (2.2)
+            x_d, y_d = clamp_to_reach(arm, x, y_d, ops)
+            dx_d = j00 * v1 + j01 * v2
+        qd1, qd2 = ik(arm, x_d, y_d, self.sign, ops)
+        _, _, k00, k01, k10, k11 = kinematics(arm, qd1, qd2, ops)
+        det_d = k00 * k11 - k01 * k10
+        dqd1, dqd2 = (k11 * dx_d - k01 * dy_d) / det_d, (k00 * dy_d - k10 * dx_d) / det_d
+        tau1 = -self.kp[0] * (q1 - qd1) - self.kv[0] * (v1 - dqd1)  # (2.2)
+        tau2 = -self.kp[1] * (q2 - qd2) - self.kv[1] * (v2 - dqd2)
         if not self.config.selection:
-            return tau
-        J = jacobian(self.arm, q)
-        if abs(J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]) < SINGULAR_DET:
-            return tau  # stretched or folded arm: no Cartesian split exists, (2.2) as it is
-        F = solve2(J.T, tau)  # Cartesian force that tau exerts at the tool
-        return J.T @ np.array([0.0, F[1]])
+            return tau1, tau2
+        det = j00 * j11 - j01 * j10
+        singular = ops.abs(det) < SINGULAR_DET  # stretched or folded arm: no Cartesian split, (2.2) as it is
+        if ops is SCALAR and singular:
+            return tau1, tau2
+        det = ops.where(singular, 1.0, det)
+        F_y = (j00 * tau2 - j01 * tau1) / det  # y of the Cartesian force that tau exerts, J^-T tau
+        return ops.where(singular, tau1, j10 * F_y), ops.where(singular, tau2, j11 * F_y)

@@ -19,13 +19,12 @@ normalised contribution |W_j phi_j| / max_i |W_i phi_i| stays below prune_thresh
 prune_window consecutive steps is removed. A hard cap max_units bounds the network; at the cap
 no unit is added.
 
-Storage has a fixed capacity (max_units) with an active mask, so the state has a fixed shape.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
+import math
 
 from hybrid_force_control.params import ConfigError, param
 
@@ -49,84 +48,115 @@ class RanParams:
             raise ConfigError("delta_min must not exceed delta_max")
 
 
-class Rbfln:
-    """Mutable network state: centres, widths, hidden weights W, direct weights V, idle counters."""
+N_INPUTS = 4  # X = [q1, q2, dq1, dq2]
 
-    def __init__(self, ran: RanParams, n_inputs: int = 4) -> None:
-        self.ran = ran
-        self.scale = np.asarray(ran.input_scale, dtype=float)
-        if self.scale.shape != (n_inputs,):
-            raise ConfigError(f"input_scale needs {n_inputs} values")
-        cap = ran.max_units
-        self.centres = np.zeros((cap, n_inputs))
-        self.widths = np.ones(cap)
-        self.W = np.zeros(cap)
-        self.V = np.zeros(n_inputs + 1)
-        self.active = np.zeros(cap, dtype=bool)
-        self.idle_steps = np.zeros(cap, dtype=np.int64)
+
+class Rbfln:
+    """Mutable network state for one run, as plain lists over the active units (a few, mostly).
+
+    centres[j] (the input where unit j was added), widths[j], hidden weights W[j], idle
+    counters idle_steps[j]; direct weights V = [bias, V_q1, V_q2, V_dq1, V_dq2]. Units are kept in
+    the order they were added. hybrid_force_control.batch.BatchRbfln is the same network over a
+    batch of runs, in arrays; a test checks that the two agree.
+    """
+
+    def __init__(self, ran: RanParams) -> None:
+        self.configure(ran)
+        self.centres: list[tuple] = []
+        self.widths: list[float] = []
+        self.W: list[float] = []
+        self.V: list[float] = [0.0] * (N_INPUTS + 1)
+        self.idle_steps: list[int] = []
         self.added = 0
         self.pruned = 0
 
+    def configure(self, ran: RanParams) -> None:
+        """Take new growth and pruning parameters; the units stay."""
+        if len(ran.input_scale) != N_INPUTS:
+            raise ConfigError(f"input_scale needs {N_INPUTS} values")
+        self.ran = ran
+        self.scale = tuple(float(v) for v in ran.input_scale)
+
     @property
     def n_units(self) -> int:
-        return int(self.active.sum())
+        return len(self.W)
 
     def delta(self, t: float) -> float:
         """Novelty distance delta(t), scaled input units."""
         r = self.ran
-        return max(r.delta_min, r.delta_max * float(np.exp(-t / r.delta_tau)))
+        return max(r.delta_min, r.delta_max * math.exp(-t / r.delta_tau))
 
-    def features(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(phi, X_aug, dist): hidden outputs (cap,) (0 for free slots), [1, X] (n+1,), scaled distances (cap,)."""
-        dist = np.sqrt((((X - self.centres) * self.scale) ** 2).sum(-1))
-        phi = np.where(self.active, np.exp(-((dist / self.widths) ** 2)), 0.0)
-        return phi, np.concatenate(([1.0], X)), dist
+    def features(self, X: tuple) -> tuple[list, float]:
+        """(phi, nearest): hidden outputs phi[j], and the scaled distance to the nearest centre (inf if none)."""
+        s0, s1, s2, s3 = self.scale
+        x0, x1, x2, x3 = X
+        phi, nearest2 = [], math.inf
+        for (c0, c1, c2, c3), w in zip(self.centres, self.widths):
+            d0, d1, d2, d3 = s0 * (x0 - c0), s1 * (x1 - c1), s2 * (x2 - c2), s3 * (x3 - c3)
+            d = d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3
+            nearest2 = min(nearest2, d)
+            phi.append(math.exp(-d / (w * w)))
+        return phi, math.sqrt(nearest2)
 
-    def output(self, phi: np.ndarray, X_aug: np.ndarray) -> float:
+    def output(self, phi: list, X: tuple) -> float:
         """P_f W_f + X V_f."""
-        return float(phi @ self.W + X_aug @ self.V)
+        V = self.V
+        y = V[0] + V[1] * X[0] + V[2] * X[1] + V[3] * X[2] + V[4] * X[3]
+        for p, w in zip(phi, self.W):
+            y += p * w
+        return y
 
-    def learn(self, phi: np.ndarray, X_aug: np.ndarray, s: float, gain_w: float, gain_v: float, eta: float, lam: float, dt: float) -> None:
-        """One forward-Euler step of dW = gain_w phi s - eta W, dV = gain_v X s - lam V.
+    def learn(self, phi: list, X: tuple, s: float, gain_w: float, gain_v: float, eta: float, lam: float, dt: float, enabled: bool = True) -> None:
+        """One forward-Euler step of dW = gain_w phi s - eta W, dV = gain_v [1, X] s - lam V.
 
         With gain_w = gain_v = 0 this is the paper's (3.6) exactly; see ForceController.
         """
-        self.W = self.W + dt * (gain_w * phi * s - eta * self.W)
-        self.V = self.V + dt * (gain_v * X_aug * s - lam * self.V)
+        if not enabled:
+            return
+        gw, gv, kw, kv = dt * gain_w * s, dt * gain_v * s, 1.0 - dt * eta, 1.0 - dt * lam
+        self.W = [kw * w + gw * p for p, w in zip(phi, self.W)]
+        v0, v1, v2, v3, v4 = self.V
+        self.V = [kv * v0 + gv, kv * v1 + gv * X[0], kv * v2 + gv * X[1], kv * v3 + gv * X[2], kv * v4 + gv * X[3]]
 
-    def grow(self, X: np.ndarray, dist: np.ndarray, error: float, t: float) -> bool:
+    def grow(self, X: tuple, nearest: float, error: float, t: float, enabled: bool = True) -> bool:
         """Add a unit at X when both RAN novelty conditions hold and there is room; True if added."""
-        if abs(error) <= self.ran.e_min:
+        if not enabled or abs(error) <= self.ran.e_min:
             return False
         delta = self.delta(t)
-        d = float(dist[self.active].min()) if self.active.any() else np.inf
-        if d <= delta:
+        if nearest <= delta or len(self.W) >= self.ran.max_units:
             return False
-        free = np.flatnonzero(~self.active)
-        if free.size == 0:
-            return False
-        j = free[0]
-        self.centres[j] = X
-        self.widths[j] = self.ran.kappa * (d if np.isfinite(d) else delta)
-        self.W[j] = error
-        self.active[j] = True
-        self.idle_steps[j] = 0
+        self.centres.append(tuple(float(x) for x in X))
+        self.widths.append(self.ran.kappa * (nearest if math.isfinite(nearest) else delta))
+        self.W.append(float(error))
+        self.idle_steps.append(0)
         self.added += 1
         return True
 
-    def prune(self, phi: np.ndarray) -> int:
-        """MRAN pruning on this step's hidden outputs; returns the number of units removed."""
-        if not self.active.any():
+    def prune(self, phi: list, enabled: bool = True) -> int:
+        """MRAN pruning on this step's hidden outputs; returns the number of units removed.
+
+        A unit added after phi was computed counts as contributing nothing this step.
+        """
+        W = self.W
+        if not enabled or not W:
             return 0
-        contribution = np.abs(self.W * phi)
-        peak = contribution.max()
-        idle = self.active & (contribution <= self.ran.prune_threshold * peak if peak > 0.0 else self.active)
-        self.idle_steps = np.where(idle, self.idle_steps + 1, 0)
-        drop = self.active & (self.idle_steps >= self.ran.prune_window)
-        n = int(drop.sum())
-        if n:
-            self.active &= ~drop
-            self.W[drop] = 0.0
-            self.idle_steps[drop] = 0
-            self.pruned += n
+        contribution = [abs(w * p) for w, p in zip(W, phi)]
+        contribution += [0.0] * (len(W) - len(phi))
+        bound = self.ran.prune_threshold * max(contribution)
+        idle = self.idle_steps
+        window = self.ran.prune_window
+        drop = False
+        for j, c in enumerate(contribution):
+            if c <= bound:  # with a peak of 0 every unit is idle
+                idle[j] += 1
+                drop = drop or idle[j] >= window
+            else:
+                idle[j] = 0
+        if not drop:
+            return 0
+        keep = [n < window for n in idle]
+        for name in ("centres", "widths", "W", "idle_steps"):
+            setattr(self, name, [v for v, k in zip(getattr(self, name), keep) if k])
+        n = keep.count(False)
+        self.pruned += n
         return n

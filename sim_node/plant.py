@@ -23,10 +23,12 @@ time-varying torque:  omega = -b dq - f_c tanh(dq / v_c) + a sin(2 pi nu t).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable, NamedTuple
 
-import numpy as np
+import math
 
-from hybrid_force_control.arm import ArmParams, vec2, coriolis, forward_kinematics, gravity_torque, inertia, jacobian, solve2
+from hybrid_force_control.arm import ArmParams, kinematics
+from hybrid_force_control.lanes import SCALAR, Ops
 from hybrid_force_control.params import param
 
 
@@ -62,61 +64,112 @@ class Plant:
     disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
 
 
-def contact_wrench(c: ContactParams, r: np.ndarray, dr: np.ndarray) -> np.ndarray:
-    """Force of the end effector on the wall, f : (..., 2), N, for position r and velocity dr (..., 2)."""
-    d = r[..., 0] - c.wall_x
+def contact_wrench(c: ContactParams, x, dx, dy, ops: Ops = SCALAR) -> tuple:
+    """(f_x, f_y): force of the end effector on the wall, N, for tool x, m, and velocity (dx, dy), m/s."""
+    d = x - c.wall_x
     if c.contact_model == "linear":
         fx = c.wall_stiffness * d
     else:
-        fx = np.where(d > 0.0, np.maximum(c.wall_stiffness * d + c.wall_damping * dr[..., 0], 0.0), 0.0)
-    fy = c.wall_friction * np.maximum(fx, 0.0) * np.tanh(dr[..., 1] / c.friction_velocity)
-    return vec2(fx, fy)
+        fx = ops.where(d > 0.0, ops.maximum(c.wall_stiffness * d + c.wall_damping * dx, 0.0), 0.0 * d)
+    return fx, c.wall_friction * ops.maximum(fx, 0.0) * ops.tanh(dy / c.friction_velocity)
 
 
-def disturbance_torque(d: DisturbanceParams, dq: np.ndarray, t: float) -> np.ndarray:
-    """omega(q, dq, t) : (..., 2), N m."""
-    b = np.asarray(d.joint_viscous)
-    fc = np.asarray(d.joint_coulomb)
-    a = np.asarray(d.disturbance_amplitude)
-    return -b * dq - fc * np.tanh(dq / d.coulomb_velocity) + a * np.sin(2.0 * np.pi * d.disturbance_frequency * t)
+def disturbance_torque(d: DisturbanceParams, dq1, dq2, t: float, ops: Ops = SCALAR) -> tuple:
+    """omega(q, dq, t) = (w1, w2), N m."""
+    (b1, b2), (f1, f2), (a1, a2) = d.joint_viscous, d.joint_coulomb, d.disturbance_amplitude
+    wave = ops.sin(2.0 * math.pi * d.disturbance_frequency * t)
+    v = d.coulomb_velocity
+    return -b1 * dq1 - f1 * ops.tanh(dq1 / v) + a1 * wave, -b2 * dq2 - f2 * ops.tanh(dq2 / v) + a2 * wave
 
 
-def measure(plant: Plant, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(r, f): tool position (..., 2) m and the wrench on the wall (..., 2) N, as a sensor reads them."""
-    J = jacobian(plant.arm, q)
-    r = forward_kinematics(plant.arm, q)
-    dr = (J @ dq[..., None])[..., 0]
-    return r, contact_wrench(plant.contact, r, dr)
+def measure(plant: Plant, q1, q2, dq1, dq2, ops: Ops = SCALAR) -> tuple:
+    """((x, y), (f_x, f_y)): tool position, m, and the wrench on the wall, N, as a sensor reads them."""
+    x, y, j00, j01, j10, j11 = kinematics(plant.arm, q1, q2, ops)
+    return (x, y), contact_wrench(plant.contact, x, j00 * dq1 + j01 * dq2, j10 * dq1 + j11 * dq2, ops)
 
 
-def acceleration(plant: Plant, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, t: float) -> np.ndarray:
-    """ddq : (..., 2), rad/s^2, from M ddq = tau - J^T f + omega - C dq - g."""
-    J = jacobian(plant.arm, q)
-    r = forward_kinematics(plant.arm, q)
-    dr = (J @ dq[..., None])[..., 0]
-    f = contact_wrench(plant.contact, r, dr)
-    rhs = (
-        tau
-        - (np.swapaxes(J, -1, -2) @ f[..., None])[..., 0]
-        + disturbance_torque(plant.disturbance, dq, t)
-        - (coriolis(plant.arm, q, dq) @ dq[..., None])[..., 0]
-        - gravity_torque(plant.arm, q)
-    )
-    return solve2(inertia(plant.arm, q), rhs)
+class Dynamics(NamedTuple):
+    """The plant's right-hand side and integrator, with its numbers bound (see dynamics())."""
+
+    acceleration: Callable  # (q1, q2, dq1, dq2, tau1, tau2, t) -> (ddq1, ddq2)
+    step: Callable  # (q1, q2, dq1, dq2, tau1, tau2, t, dt, substeps) -> ((q1, q2), (dq1, dq2))
 
 
-def step(plant: Plant, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, t: float, dt: float, substeps: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Advance (q, dq) from t to t + dt under torque tau held constant, by `substeps` classical RK4 steps."""
-    h = dt / substeps
-    for i in range(substeps):
-        ti = t + i * h
-        k1q, k1v = dq, acceleration(plant, q, dq, tau, ti)
-        k2q = dq + 0.5 * h * k1v
-        k2v = acceleration(plant, q + 0.5 * h * k1q, k2q, tau, ti + 0.5 * h)
-        k3q = dq + 0.5 * h * k2v
-        k3v = acceleration(plant, q + 0.5 * h * k2q, k3q, tau, ti + 0.5 * h)
-        k4q = dq + h * k3v
-        k4v = acceleration(plant, q + h * k3q, k4q, tau, ti + h)
-        q = q + (h / 6.0) * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
-        dq = dq + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
-    return q, dq
+def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
+    """M ddq = tau - J^T f + omega - C dq - g and its RK4 integrator, for one plant.
+
+    The formulas are those of arm.py, contact_wrench and disturbance_torque, written out in one
+    function body with the plant's numbers bound once: on floats a call is then a few
+    microseconds, several times less than through the separate functions.
+    """
+    arm, c, d = plant.arm, plant.contact, plant.disturbance
+    l1, l2, m1, m2, g0 = arm.l1, arm.l2, arm.m1, arm.m2, arm.gravity
+    m2l2l2, m2l1l2 = m2 * l2 * l2, m2 * l1 * l2
+    m11_0 = (m1 + m2) * l1 * l1 + m2l2l2
+    g1_0, g2_0 = g0 * (m1 + m2) * l1, g0 * m2 * l2
+    linear = c.contact_model == "linear"
+    wall_x, k_e, b_e, mu, v_f = c.wall_x, c.wall_stiffness, c.wall_damping, c.wall_friction, c.friction_velocity
+    (b1, b2), (fc1, fc2), (a1, a2) = d.joint_viscous, d.joint_coulomb, d.disturbance_amplitude
+    v_c, omega_t = d.coulomb_velocity, 2.0 * math.pi * d.disturbance_frequency
+    sin, cos, tanh, where, maximum = ops.sin, ops.cos, ops.tanh, ops.where, ops.maximum
+
+    def acceleration(q1, q2, dq1, dq2, tau1, tau2, t):
+        s1, c1 = sin(q1), cos(q1)
+        s12, c12 = sin(q1 + q2), cos(q1 + q2)
+        s2, c2 = s12 * c1 - c12 * s1, c12 * c1 + s12 * s1
+        # tool and Jacobian (arm.tool)
+        a, b = l1 * c1, l2 * c12
+        j01 = -l2 * s12
+        j00 = -l1 * s1 + j01
+        j10 = a + b
+        # wall (contact_wrench)
+        dx, dy = j00 * dq1 + j01 * dq2, j10 * dq1 + b * dq2
+        pen = j10 - wall_x
+        if linear:
+            fx = k_e * pen
+        else:
+            fx = where(pen > 0.0, maximum(k_e * pen + b_e * dx, 0.0), 0.0 * pen)
+        fy = mu * maximum(fx, 0.0) * tanh(dy / v_f)
+        # omega (disturbance_torque)
+        wave = sin(omega_t * t)
+        w1 = -b1 * dq1 - fc1 * tanh(dq1 / v_c) + a1 * wave
+        w2 = -b2 * dq2 - fc2 * tanh(dq2 / v_c) + a2 * wave
+        # C dq, g (arm.coriolis_h, arm.gravity_terms)
+        h = m2l1l2 * s2
+        g2 = g2_0 * c12
+        rhs1 = tau1 - (j00 * fx + j10 * fy) + w1 - (-h * dq2 * dq1 - h * (dq1 + dq2) * dq2) - (g1_0 * c1 + g2)
+        rhs2 = tau2 - (j01 * fx + b * fy) + w2 - h * dq1 * dq1 - g2
+        # M (arm.inertia_terms), solved by Cramer's rule
+        m12 = m2l2l2 + m2l1l2 * c2
+        m11 = m11_0 + 2.0 * m2l1l2 * c2
+        det = m11 * m2l2l2 - m12 * m12
+        return (m2l2l2 * rhs1 - m12 * rhs2) / det, (m11 * rhs2 - m12 * rhs1) / det
+
+    def step(q1, q2, v1, v2, u1, u2, t, dt, substeps=1):
+        h = dt / substeps
+        hh, h6 = 0.5 * h, h / 6.0
+        for i in range(substeps):
+            ti = t + i * h
+            a1, a2 = acceleration(q1, q2, v1, v2, u1, u2, ti)
+            bv1, bv2 = v1 + hh * a1, v2 + hh * a2
+            b1, b2 = acceleration(q1 + hh * v1, q2 + hh * v2, bv1, bv2, u1, u2, ti + hh)
+            cv1, cv2 = v1 + hh * b1, v2 + hh * b2
+            c1, c2 = acceleration(q1 + hh * bv1, q2 + hh * bv2, cv1, cv2, u1, u2, ti + hh)
+            dv1, dv2 = v1 + h * c1, v2 + h * c2
+            d1, d2 = acceleration(q1 + h * cv1, q2 + h * cv2, dv1, dv2, u1, u2, ti + h)
+            q1, q2 = q1 + h6 * (v1 + 2.0 * bv1 + 2.0 * cv1 + dv1), q2 + h6 * (v2 + 2.0 * bv2 + 2.0 * cv2 + dv2)
+            v1, v2 = v1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1), v2 + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+        return (q1, q2), (v1, v2)
+
+    return Dynamics(acceleration, step)
+
+
+def acceleration(plant: Plant, q: tuple, dq: tuple, tau: tuple, t: float) -> tuple:
+    """(ddq1, ddq2), rad/s^2, for q, dq, tau given as pairs (floats)."""
+    return dynamics(plant).acceleration(*q, *dq, *tau, t)
+
+
+def step(plant: Plant, q: tuple, dq: tuple, tau: tuple, t: float, dt: float, substeps: int = 1) -> tuple:
+    """Advance (q, dq), pairs of floats, from t to t + dt under torque tau held constant, by
+    `substeps` classical RK4 steps."""
+    return dynamics(plant).step(*q, *dq, *tau, t, dt, substeps)

@@ -5,14 +5,17 @@ measure() gives the state of step k at t_k = k dt, advance(tau) integrates step 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from hybrid_force_control.arm import inverse_kinematics
+from hybrid_force_control.arm import elbow_sign, ik, inverse_kinematics
+from hybrid_force_control.lanes import SCALAR, Ops, clip
 from hybrid_force_control.params import ConfigError, param
 from hybrid_force_control.timebase import ns_to_s
-from sim_node.plant import Plant, measure, step
+from sim_node.plant import Plant, dynamics, measure
 
 
 class PlantDiverged(ValueError):
@@ -65,55 +68,79 @@ class SimNodeParams:
     safe_damping: float = param(20.0, "joint damping of the safe torque, N m s/rad", 0.0, 1e5)
 
 
-@dataclass(frozen=True)
-class Measurement:
-    """What the sim publishes for step k."""
+class Measurement(NamedTuple):
+    """What the sim publishes for step k: pairs of floats (arrays over the lanes for a batch)."""
 
     t_ns: int
-    q: np.ndarray  # (2,) rad
-    dq: np.ndarray  # (2,) rad/s
-    r: np.ndarray  # (2,) m, tool position
-    f: np.ndarray  # (2,) N, force of the tool on the wall
-    tau: np.ndarray  # (2,) N m, torque applied over the previous period
+    q: tuple  # (q1, q2) rad
+    dq: tuple  # (dq1, dq2) rad/s
+    r: tuple  # (x, y) m, tool position
+    f: tuple  # (f_x, f_y) N, force of the tool on the wall
+    tau: tuple  # (tau1, tau2) N m, torque applied over the previous period
 
 
 class Simulator:
-    """Mutable plant state; starts at rest at the configured tool position."""
+    """Mutable plant state; starts at rest at the configured tool position.
 
-    def __init__(self, plant: Plant, sim: SimParams) -> None:
+    With ops = VECTOR and a plant whose numbers are arrays over `lanes` runs (hybrid_force_control.
+    batch), one instance steps the whole batch; a lane that diverges turns NaN instead of raising.
+    """
+
+    def __init__(self, plant: Plant, sim: SimParams, ops: Ops = SCALAR, lanes: int | None = None) -> None:
+        self.ops = ops
         self.plant = plant
         self.sim = sim
         self.dt_ns = sim.dt_ns
         self.k = 0
-        self.q = inverse_kinematics(plant.arm, np.array([sim.start_x, sim.start_y]), sim.elbow)
-        self.dq = np.zeros(2)
-        self.tau = np.zeros(2)
+        q1, q2 = inverse_kinematics(plant.arm, np.array([sim.start_x, sim.start_y]), sim.elbow).tolist() if lanes is None else \
+            ik(plant.arm, np.full(lanes, sim.start_x), np.full(lanes, sim.start_y), elbow_sign(sim.elbow), ops)
+        zero = 0.0 if lanes is None else np.zeros(lanes)
+        self.q = (q1, q2)
+        self.dq = (zero, zero)
+        self.tau = (zero, zero)
+        self.limit = tuple(float(v) for v in sim.torque_limit)
+
+    @property
+    def plant(self) -> Plant:
+        return self._plant
+
+    @plant.setter
+    def plant(self, plant: Plant) -> None:
+        self._plant = plant
+        self._dynamics = dynamics(plant, self.ops)
 
     @property
     def t_ns(self) -> int:
         return self.k * self.dt_ns
 
     def measure(self) -> Measurement:
-        r, f = measure(self.plant, self.q, self.dq)
+        r, f = measure(self.plant, *self.q, *self.dq, self.ops)
         return Measurement(self.t_ns, self.q, self.dq, r, f, self.tau)
 
-    def advance(self, tau: np.ndarray) -> None:
-        """Integrate one period under tau (2,), N m, saturated at torque_limit and held constant.
+    def advance(self, tau: tuple) -> None:
+        """Integrate one period under tau = (tau1, tau2), N m, saturated at torque_limit and held constant.
 
         Raises PlantDiverged, leaving the state as it was, for a non-finite torque or a step
-        whose result is not finite.
+        whose result is not finite (one run; a batch lets such lanes turn NaN).
         """
-        if not np.all(np.isfinite(tau)):
-            raise PlantDiverged(f"refusing to integrate a non-finite torque {np.asarray(tau).tolist()}", ns_to_s(self.t_ns))
-        tau = np.clip(np.asarray(tau, dtype=float), -np.asarray(self.sim.torque_limit), np.asarray(self.sim.torque_limit))
-        q, dq = step(self.plant, self.q, self.dq, tau, ns_to_s(self.t_ns), ns_to_s(self.dt_ns), self.sim.substeps)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-            raise PlantDiverged(f"the plant diverged in the step from t = {ns_to_s(self.t_ns):.6f} s under tau = {tau.tolist()}", ns_to_s(self.t_ns))
+        ops = self.ops
+        (u1, u2), (l1, l2) = tau, self.limit
+        if ops is SCALAR and not (math.isfinite(u1) and math.isfinite(u2)):
+            raise PlantDiverged(f"refusing to integrate a non-finite torque {[float(u1), float(u2)]}", ns_to_s(self.t_ns))
+        tau = (clip(ops, u1, -l1, l1), clip(ops, u2, -l2, l2))
+        try:
+            q, dq = self._dynamics.step(*self.q, *self.dq, *tau, ns_to_s(self.t_ns), ns_to_s(self.dt_ns), self.sim.substeps)
+        except (ValueError, OverflowError):  # on floats, math.sin of an RK4 stage that overflowed to inf raises
+            q, dq = (math.nan, math.nan), (math.nan, math.nan)
+        if ops is SCALAR and not all(map(math.isfinite, q + dq)):
+            raise PlantDiverged(f"the plant diverged in the step from t = {ns_to_s(self.t_ns):.6f} s under tau = {list(tau)}", ns_to_s(self.t_ns))
         self.q, self.dq = q, dq
         self.tau = tau
         self.k += 1
 
 
-def safe_torque(params: SimNodeParams, dq: np.ndarray) -> np.ndarray:
+def safe_torque(params: SimNodeParams, dq: tuple) -> tuple:
     """The torque the watchdog applies when no valid command is there, N m."""
-    return np.zeros(2) if params.safe_torque == "zero" else -params.safe_damping * dq
+    if params.safe_torque == "zero":
+        return (0.0, 0.0)
+    return (-params.safe_damping * dq[0], -params.safe_damping * dq[1])

@@ -9,16 +9,27 @@ import pytest
 from hybrid_force_control.arm import (
     ArmParams,
     cartesian_dynamics,
+    clamp_to_reach,
     coriolis,
+    coriolis_h,
+    elbow_sign,
     forward_kinematics,
+    gravity_terms,
     gravity_torque,
+    ik,
     inertia,
+    inertia_terms,
     inv2,
     inverse_kinematics,
     jacobian,
     jacobian_dot,
+    kinematics,
+    normal_rows,
     solve2,
+    tool,
+    trig,
 )
+from hybrid_force_control.lanes import SCALAR, VECTOR
 from sim_node.plant import ContactParams, DisturbanceParams, Plant, step
 
 SEED = 20240611
@@ -91,12 +102,13 @@ def test_inertia_rate_minus_twice_coriolis_is_skew(arm, q, dq):
 def test_energy_conserved_without_torque_friction_or_contact(arm, dq0):
     """With tau = 0, no friction, no disturbance and no contact, kinetic plus potential energy stays constant."""
     plant = Plant(arm, NO_CONTACT, ZERO_DISTURBANCE)
-    q, dq = np.array([0.3, -1.0]), np.array(dq0)
-    e0 = energy(arm, q, dq)
+    q, dq = (0.3, -1.0), tuple(dq0)  # step() takes and returns pairs of floats
+    e0 = energy(arm, np.array(q), np.array(dq))
     drift, rate = 0.0, 0.0
     for k in range(int(round(T_ENERGY / DT))):
-        q, dq = step(plant, q, dq, np.zeros(2), k * DT, DT)
-        drift = max(drift, abs(energy(arm, q, dq) - e0))
+        q, dq = step(plant, q, dq, (0.0, 0.0), k * DT, DT)
+        assert all(isinstance(v, float) for v in q + dq)
+        drift = max(drift, abs(energy(arm, np.array(q), np.array(dq)) - e0))
         rate = max(rate, np.abs(dq).max())
     assert rate < OMEGA_MAX  # the tolerance's premise
     assert drift / abs(e0) < ENERGY_RTOL
@@ -241,3 +253,142 @@ def test_batched_linear_algebra_helpers():
     b = DQ[: len(A)]
     np.testing.assert_allclose(solve2(A, b), np.linalg.solve(A, b[..., None])[..., 0], rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(inv2(A), np.linalg.inv(A), rtol=1e-10, atol=1e-12)
+
+
+# Component forms: the scalar functions the step functions run on, with SCALAR (floats) or
+# VECTOR (arrays over a batch of runs).
+
+COMPONENT_RTOL = 1e-12  # same formulas in another order, or math.* against numpy: a few ulp
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("q", Q_ANY)
+def test_component_forms_equal_matrix_forms(arm, q):
+    """trig, tool, kinematics, inertia_terms, coriolis_h and gravity_terms on floats give the entries of
+    sin/cos, FK, J (checked against finite differences above), M, C and g."""
+    q1, q2 = float(q[0]), float(q[1])
+    s1, c1, s12, c12, s2, c2 = trig(q1, q2)
+    np.testing.assert_allclose(
+        [s1, c1, s12, c12, s2, c2],
+        [np.sin(q1), np.cos(q1), np.sin(q1 + q2), np.cos(q1 + q2), np.sin(q2), np.cos(q2)],
+        rtol=0.0, atol=1e-15,
+    )
+    r, J = forward_kinematics(arm, q), jacobian(arm, q)
+    for out in (tool(arm, s1, c1, s12, c12), kinematics(arm, q1, q2)):
+        np.testing.assert_allclose(out[:2], r, rtol=0.0, atol=1e-15)
+        np.testing.assert_allclose(np.reshape(out[2:], (2, 2)), J, rtol=0.0, atol=1e-15)
+    M = inertia(arm, q)
+    m11, m12, m22 = inertia_terms(arm, c2)
+    np.testing.assert_allclose([[m11, m12], [m12, m22]], M, rtol=1e-15, atol=1e-15)
+    h = coriolis_h(arm, s2)
+    dq = np.array([0.7, -1.3])
+    np.testing.assert_allclose(coriolis(arm, q, dq), [[-h * dq[1], -h * dq.sum()], [h * dq[0], 0.0]], rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(gravity_terms(arm, c1, c12), gravity_torque(arm, q), rtol=1e-15, atol=1e-14)
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("q, dq", list(zip(Q_REGULAR, DQ)))
+def test_normal_rows_are_the_normal_rows_of_2_5(arm, q, dq):
+    """normal_rows gives n^T M_r, n^T C_r, n^T G_r (n = [1, 0]) of (2.5) evaluated with numpy.linalg.inv, and J."""
+    J = jacobian(arm, q)
+    J_inv = np.linalg.inv(J)
+    M = inertia(arm, q)
+    M_r = J_inv.T @ M @ J_inv
+    C_r = J_inv.T @ (coriolis(arm, q, dq) - M @ J_inv @ jacobian_dot(arm, q, dq)) @ J_inv
+    G_r = J_inv.T @ gravity_torque(arm, q)
+    mr0, mr1, cr0, cr1, g_r, J_rows = normal_rows(arm, *q.tolist(), *dq.tolist())
+    np.testing.assert_allclose([mr0, mr1], M_r[0], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose([cr0, cr1], C_r[0], rtol=1e-10, atol=1e-12)
+    assert g_r == pytest.approx(G_r[0], rel=1e-10, abs=1e-12)
+    np.testing.assert_allclose(np.reshape(J_rows, (2, 2)), J, rtol=0.0, atol=1e-15)
+    assert mr0 > 0.0  # n^T M_r n, the normal axis' inertia
+
+
+def _flat(values):
+    """Nested tuples of floats or arrays as one flat list."""
+    out = []
+    for v in values:
+        out.extend(_flat(v) if isinstance(v, tuple) else [v])
+    return out
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+def test_vector_ops_on_a_batch_equal_scalar_ops_per_lane(arm):
+    """With VECTOR on arrays over lanes, each component function returns, lane by lane, what it returns on floats."""
+    q, dq = Q_REGULAR, DQ[: len(Q_REGULAR)]
+    cases = [
+        (trig, (q[:, 0], q[:, 1])),
+        (lambda *a, ops: kinematics(arm, *a, ops), (q[:, 0], q[:, 1])),
+        (lambda *a, ops: normal_rows(arm, *a, ops), (q[:, 0], q[:, 1], dq[:, 0], dq[:, 1])),
+        (lambda *a, ops: ik(arm, *a, -1.0, ops), tuple(reachable_targets(arm, len(q), np.random.default_rng(SEED)).T)),
+        (lambda *a, ops: ik(arm, *a, 1.0, ops), tuple(reachable_targets(arm, len(q), np.random.default_rng(SEED)).T)),
+    ]
+    for fn, args in cases:
+        batched = np.array(_flat(fn(*args, ops=VECTOR)))
+        assert batched.shape[1] == len(q)
+        looped = np.array([_flat(fn(*(float(a[i]) for a in args), ops=SCALAR)) for i in range(len(q))]).T
+        for b, l in zip(batched, looped):  # one output at a time; atol for entries that cancel to ~0
+            np.testing.assert_allclose(b, l, rtol=COMPONENT_RTOL, atol=COMPONENT_RTOL * np.abs(l).max())
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("elbow", ["up", "down"])
+def test_component_ik_equals_inverse_kinematics(arm, elbow):
+    """ik(p, x, y, elbow_sign(elbow)) on floats is inverse_kinematics(p, r, elbow), and FK of it is r."""
+    for r in reachable_targets(arm, N_SAMPLES, np.random.default_rng(SEED + 1)):
+        q1, q2 = ik(arm, float(r[0]), float(r[1]), elbow_sign(elbow))
+        assert isinstance(q1, float) and isinstance(q2, float)
+        np.testing.assert_allclose([q1, q2], inverse_kinematics(arm, r, elbow), rtol=0.0, atol=1e-14)
+        np.testing.assert_allclose(kinematics(arm, q1, q2)[:2], r, atol=IK_ATOL)
+
+
+def test_elbow_sign():
+    """elbow 'up' is q2 <= 0 (sign -1), 'down' q2 >= 0 (sign +1); anything else is refused."""
+    assert elbow_sign("up") == -1.0 and elbow_sign("down") == 1.0
+    with pytest.raises(ValueError, match="elbow"):
+        elbow_sign("sideways")
+
+
+@pytest.mark.parametrize("r", [(1.81, 0.0), (0.0, -2.5), (0.1, 0.0), (0.0, 0.0)], ids=["just_beyond", "far_down", "inside_inner", "base"])
+def test_component_ik_out_of_reach_raises_on_floats_and_is_nan_in_a_batch(r):
+    """On floats ik raises like inverse_kinematics; in a batch only the unreachable lane turns NaN."""
+    arm = ArmParams()
+    with pytest.raises(ValueError, match="reach"):
+        ik(arm, *r, -1.0)
+    x, y = np.array([1.5, r[0], 1.2]), np.array([0.0, r[1], 0.4])
+    with np.errstate(invalid="ignore"):
+        q1, q2 = ik(arm, x, y, -1.0, VECTOR)
+    assert np.isnan(q1[1]) and np.isnan(q2[1])
+    for lane in (0, 2):
+        assert (q1[lane], q2[lane]) == pytest.approx(ik(arm, float(x[lane]), float(y[lane]), -1.0), abs=1e-14)
+
+
+CLAMP_MARGIN = 1e-3  # m, clamp_to_reach's default
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+def test_clamp_to_reach_moves_only_points_outside_the_annulus_radially(arm):
+    """Inside |l1 - l2| + margin <= |r| <= l1 + l2 - margin a point is returned as it is; outside it moves
+    along its own direction onto the nearer boundary; the base goes to (lo, 0). SCALAR and VECTOR agree."""
+    lo, hi = abs(arm.l1 - arm.l2) + CLAMP_MARGIN, arm.l1 + arm.l2 - CLAMP_MARGIN
+    rng = np.random.default_rng(SEED + 2)
+    radius = np.concatenate([rng.uniform(0.0, 1.2 * (arm.l1 + arm.l2), 40), [lo, hi, 0.5 * lo, 2.0 * hi]])
+    angle = rng.uniform(-np.pi, np.pi, radius.size)
+    x, y = radius * np.cos(angle), radius * np.sin(angle)
+    assert (radius < lo).any() and (radius > hi).any() and ((radius > lo) & (radius < hi)).any()
+    cx, cy = clamp_to_reach(arm, x, y, VECTOR)
+    for i in range(radius.size):
+        sx, sy = clamp_to_reach(arm, float(x[i]), float(y[i]))
+        assert (sx, sy) == pytest.approx((cx[i], cy[i]), rel=1e-15, abs=1e-15)
+        r_in = float(np.hypot(x[i], y[i]))
+        if lo <= r_in <= hi:
+            assert (sx, sy) == (x[i], y[i])  # untouched, bit for bit
+        else:
+            assert np.hypot(sx, sy) == pytest.approx(lo if r_in < lo else hi, rel=1e-14)
+            assert sx * y[i] - sy * x[i] == pytest.approx(0.0, abs=1e-14)  # same direction...
+            assert sx * x[i] + sy * y[i] > 0.0  # ...not the opposite one
+    assert clamp_to_reach(arm, 0.0, 0.0) == (lo, 0.0)
+    bx, by = clamp_to_reach(arm, np.zeros(2), np.zeros(2), VECTOR)
+    np.testing.assert_array_equal(bx, [lo, lo])
+    np.testing.assert_array_equal(by, [0.0, 0.0])
+    assert clamp_to_reach(arm, 5.0, 0.0, margin=0.1) == pytest.approx((arm.l1 + arm.l2 - 0.1, 0.0), abs=1e-15)

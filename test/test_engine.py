@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hybrid_force_control.config import load_scenario
-from hybrid_force_control.engine import run, signals
+from hybrid_force_control.engine import PROGRESS_EVERY, Run, run, run_from_rows, signals
 from hybrid_force_control.metrics import compute
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,7 +100,7 @@ def test_hfc_rejects_a_bad_config_in_one_line(tmp_path):
     assert "pd_gain" in out.stderr and "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 
-CORE = ["arm", "params", "position", "force", "rbfln", "engine", "metrics", "mixer", "timebase", "pairing", "analysis"]
+CORE = ["arm", "params", "position", "force", "rbfln", "engine", "metrics", "mixer", "timebase", "pairing", "analysis", "lanes", "batch"]
 
 
 @pytest.mark.parametrize("module", [f"hybrid_force_control/{m}.py" for m in CORE] + ["sim_node/plant.py", "sim_node/simulator.py"])
@@ -119,3 +119,47 @@ def test_core_imports_only_numpy_and_the_standard_library(module):
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.module.split(".")[0] in ("hybrid_force_control", "sim_node"):
             assert node.module in core_modules, node.module
+
+
+def short(name: str, duration: float):
+    import dataclasses
+
+    sc = load_scenario(CONFIG / f"{name}.yaml")
+    return dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration=duration))
+
+
+def test_run_has_one_row_per_period_with_documented_shapes():
+    """run() returns numpy arrays, one row per control period: pairs as (N, 2) floats, time as int64 ns."""
+    sc = short("paper_rbfln_hji", 0.3)
+    r = run(sc)
+    n = sc.sim.steps
+    assert r.t_ns.dtype == np.int64
+    np.testing.assert_array_equal(r.t_ns, np.arange(n) * sc.sim.dt_ns)
+    for name in ("q", "dq", "r", "f", "r_d", "tau_p", "tau_f", "tau"):
+        value = getattr(r, name)
+        assert value.shape == (n, 2) and value.dtype == np.float64, name
+    for name in ("e_f", "de_f", "x2", "nn_output", "U"):
+        assert getattr(r, name).shape == (n,) and getattr(r, name).dtype == np.float64, name
+    assert r.in_contact.dtype == np.bool_ and np.issubdtype(r.n_units.dtype, np.integer)
+    np.testing.assert_allclose(r.tau, r.tau_p + r.tau_f, rtol=1e-12, atol=1e-9)  # no limit is hit in 0.3 s
+    np.testing.assert_allclose(r.r_d[:, 1], sc.position.y_d0 + sc.position.y_d_rate * r.t, rtol=1e-15)
+    np.testing.assert_allclose(r.e_f, r.f[:, 0] - sc.force.f_d, rtol=1e-15, atol=1e-15)
+    assert r.n_units.max() > 0
+
+
+def test_run_from_no_rows_is_an_empty_run():
+    """A run of zero steps has arrays of zero rows with the same trailing shapes."""
+    r = run_from_rows([])
+    assert isinstance(r, Run)
+    assert r.t_ns.shape == (0,) and r.q.shape == (0, 2) and r.tau.shape == (0, 2) and r.U.shape == (0,)
+    assert run(short("paper_pd", 0.0)).q.shape == (0, 2)
+
+
+def test_progress_is_reported_every_few_steps_and_at_the_end():
+    """progress(k, n) comes every PROGRESS_EVERY steps and once for the last step."""
+    sc = short("paper_pd", 0.25)
+    calls = []
+    run(sc, progress=lambda k, n: calls.append((k, n)))
+    n = sc.sim.steps
+    assert n % PROGRESS_EVERY != 0
+    assert calls == [(k, n) for k in range(PROGRESS_EVERY, n, PROGRESS_EVERY)] + [(n, n)]

@@ -9,9 +9,9 @@ from hybrid_force_control.position import PositionConfig, PositionController
 from hybrid_force_control.rbfln import RanParams
 
 G0 = 9.81  # m/s^2
-Q = np.array([0.35, -0.9])  # rad
-DQ = np.array([0.4, -0.7])  # rad/s
-F = np.array([6.3, 0.2])  # N, wrench on the wall
+Q = (0.35, -0.9)  # rad; the controllers take and return pairs of floats
+DQ = (0.4, -0.7)  # rad/s
+F = (6.3, 0.2)  # N, wrench on the wall
 U_RTOL = 1e-12
 
 # The paper's gains (Section 4) and a second set that also meets (3.8): 8.5 - 2 * 2^2 = 0.5.
@@ -26,6 +26,7 @@ NOMINAL_ARMS = {"horizontal": ArmParams(), "vertical": ArmParams(m1=1.2, m2=0.9,
 def hand_computed_U(cfg: ForceConfig, arm: ArmParams, q, dq, f) -> float:
     """(3.7) as written in force.py's docstring, with an empty network (P_f W_f + X V_f = 0)."""
     k_e = cfg.wall_stiffness
+    q, dq = np.array(q), np.array(dq)
     M_r, C_r, G_r = cartesian_dynamics(arm, q, dq)
     m_r, c_r, g_r = M_r[0, 0], C_r[0, 0], G_r[0]
     dx = (jacobian(arm, q) @ dq)[0]
@@ -45,8 +46,9 @@ def test_hji_law_matches_hand_computation(cfg, arm):
     ctrl = ForceController(cfg, arm, RanParams())
     tau_f, state = ctrl.step(0.0, Q, DQ, F)
     U = hand_computed_U(cfg, arm, Q, DQ, F)
+    assert isinstance(tau_f, tuple) and all(isinstance(v, float) for v in tau_f)
     assert state.U == pytest.approx(U, rel=U_RTOL)
-    np.testing.assert_allclose(tau_f, jacobian(arm, Q).T @ np.array([U, 0.0]), rtol=U_RTOL)
+    np.testing.assert_allclose(tau_f, jacobian(arm, np.array(Q)).T @ np.array([U, 0.0]), rtol=U_RTOL)
     assert state.e_f == pytest.approx(F[0] - cfg.f_d, rel=1e-15)
     assert state.x2 == pytest.approx(state.de_f + cfg.alpha * state.e_f, rel=1e-15)
     assert state.nn_output == 0.0 and state.n_units == 0 and state.in_contact
@@ -58,7 +60,7 @@ def test_hji_law_cancels_gravity_through_delta():
     flat, vertical = ArmParams(), ArmParams(gravity=G0)
     U_flat = ForceController(cfg, flat, RanParams()).step(0.0, Q, DQ, F)[1].U
     U_vert = ForceController(cfg, vertical, RanParams()).step(0.0, Q, DQ, F)[1].U
-    g_r = cartesian_dynamics(vertical, Q, DQ)[2][0]
+    g_r = cartesian_dynamics(vertical, np.array(Q), np.array(DQ))[2][0]
     assert g_r != 0.0
     assert U_vert - U_flat == pytest.approx(g_r, rel=1e-10)
 
@@ -70,16 +72,17 @@ def test_force_pd_baseline(f_x, t):
     cfg = ForceConfig(controller="pd")
     arm = ArmParams()
     ctrl = ForceController(cfg, arm, RanParams())
-    f = np.array([f_x, 0.0])
+    f = (f_x, 0.0)
     for t_prev in (0.0, 0.001, 0.002)[: int(round(t / 0.001))]:
         ctrl.step(t_prev, Q, DQ, f)
     tau_f, state = ctrl.step(t, Q, DQ, f)
     e_f = f_x - cfg.f_d
-    de_f = cfg.wall_stiffness * (jacobian(arm, Q) @ DQ)[0]
+    J = jacobian(arm, np.array(Q))
+    de_f = cfg.wall_stiffness * (J @ np.array(DQ))[0]
     U = cfg.f_d - 57.0 * e_f - 1.3 * de_f
     assert state.U == pytest.approx(U, rel=U_RTOL)
-    np.testing.assert_allclose(tau_f, jacobian(arm, Q).T @ np.array([U, 0.0]), rtol=U_RTOL)
-    assert ctrl.net.n_units == 0 and not ctrl.net.V.any()
+    np.testing.assert_allclose(tau_f, J.T @ np.array([U, 0.0]), rtol=U_RTOL)
+    assert ctrl.net.n_units == 0 and ctrl.net.added == 0 and not any(ctrl.net.V)
 
 
 @pytest.mark.parametrize("alpha, c, beta", [(18.0, 3.0, 0.1), (18.1, 2.9, 0.1), (18.1, 3.0, 0.2), (1.0, 0.0, 2.0)])
@@ -100,14 +103,14 @@ def test_force_config_accepts_paper_gains():
 
 # A varied state sequence, 1 ms apart, so that the network would see novel inputs and large errors.
 _rng = np.random.default_rng(5)
-SEQ_Q = Q + _rng.uniform(-0.6, 0.6, (40, 2))
+SEQ_Q = np.array(Q) + _rng.uniform(-0.6, 0.6, (40, 2))
 SEQ_DQ = _rng.uniform(-2.0, 2.0, (40, 2))
 SEQ_DT = 1e-3  # s
 
 
 def run_sequence(cfg: ForceConfig, f_x: float):
     ctrl = ForceController(cfg, ArmParams(), RanParams())
-    states = [ctrl.step(k * SEQ_DT, q, dq, np.array([f_x, 0.0]))[1] for k, (q, dq) in enumerate(zip(SEQ_Q, SEQ_DQ))]
+    states = [ctrl.step(k * SEQ_DT, tuple(q.tolist()), tuple(dq.tolist()), (f_x, 0.0))[1] for k, (q, dq) in enumerate(zip(SEQ_Q, SEQ_DQ))]
     return ctrl, states
 
 
@@ -123,7 +126,7 @@ def test_guarded_transition_approaches_off_the_wall(f_x):
         assert not state.in_contact
         assert state.U == pytest.approx(m_r * 20.0 * (0.05 - dx), rel=U_RTOL)
         assert state.n_units == 0 and state.nn_output == 0.0
-    assert ctrl.net.added == 0 and not ctrl.net.W.any() and not ctrl.net.V.any()
+    assert ctrl.net.added == 0 and ctrl.net.W == [] and not any(ctrl.net.V)
 
 
 def test_guarded_approach_compensates_gravity():
@@ -132,9 +135,9 @@ def test_guarded_approach_compensates_gravity():
     # is what a velocity loop on m_r ddx = U - g_r needs. This pins the physically right behaviour.
     arm = ArmParams(gravity=G0)
     cfg = ForceConfig(contact_transition="guarded", contact_threshold=0.5, approach_speed=0.05, approach_gain=20.0)
-    _, state = ForceController(cfg, arm, RanParams()).step(0.0, Q, DQ, np.array([0.0, 0.0]))
-    M_r, _, G_r = cartesian_dynamics(arm, Q, DQ)
-    dx = (jacobian(arm, Q) @ DQ)[0]
+    _, state = ForceController(cfg, arm, RanParams()).step(0.0, Q, DQ, (0.0, 0.0))
+    M_r, _, G_r = cartesian_dynamics(arm, np.array(Q), np.array(DQ))
+    dx = (jacobian(arm, np.array(Q)) @ np.array(DQ))[0]
     assert G_r[0] != 0.0
     assert state.U == pytest.approx(M_r[0, 0] * 20.0 * (0.05 - dx) + G_r[0], rel=U_RTOL)
 
@@ -160,7 +163,7 @@ def test_guarded_transition_uses_hji_law_in_contact():
 POSITION_T = [0.0, 1.0, 5.0, 10.0]  # s, the paper's t in [0, 10]
 _prng = np.random.default_rng(9)
 _q = _prng.uniform(-np.pi, np.pi, (40, 2))
-POSITION_STATES = [(q, dq) for q, dq in zip(_q[np.abs(np.sin(_q[:, 1])) > 0.3][:8], _prng.uniform(-2.0, 2.0, (8, 2)))]
+POSITION_STATES = [(tuple(q.tolist()), tuple(dq.tolist())) for q, dq in zip(_q[np.abs(np.sin(_q[:, 1])) > 0.3][:8], _prng.uniform(-2.0, 2.0, (8, 2)))]
 
 
 def pd_2_2(cfg: PositionConfig, t: float, q, dq, keep_measured_x: bool = False) -> np.ndarray:
@@ -173,11 +176,11 @@ def pd_2_2(cfg: PositionConfig, t: float, q, dq, keep_measured_x: bool = False) 
     dr_d = np.array([0.0, cfg.y_d_rate])
     if keep_measured_x:  # moved into reach, as the controller does, when [x, y_d] is beyond l1 + l2
         r_d[0] = forward_kinematics(arm, np.asarray(q))[0]
-        r_d = clamp_to_reach(arm, r_d)
+        r_d = np.array(clamp_to_reach(arm, float(r_d[0]), float(r_d[1])))
         dr_d[0] = (jacobian(arm, np.asarray(q)) @ np.asarray(dq))[0]
     q_d = inverse_kinematics(arm, r_d, cfg.elbow)
     dq_d = np.linalg.solve(jacobian(arm, q_d), dr_d)
-    return -np.asarray(cfg.kp) * (q - q_d) - np.asarray(cfg.kv) * (dq - dq_d)
+    return -np.asarray(cfg.kp) * (np.asarray(q) - q_d) - np.asarray(cfg.kv) * (np.asarray(dq) - dq_d)
 
 
 @pytest.mark.parametrize("t", POSITION_T)
@@ -186,7 +189,8 @@ def test_position_selection_leaves_normal_axis_to_force_loop(t, q, dq):
     """With selection on, J^-T tau_p has no x component; its y component is that of (2.2) towards [x, y_d(t)]."""
     cfg = PositionConfig()
     tau_p = PositionController(cfg).step(t, q, dq)
-    J = jacobian(ArmParams(l1=cfg.l1, l2=cfg.l2), q)
+    assert isinstance(tau_p, tuple) and all(isinstance(v, float) for v in tau_p)
+    J = jacobian(ArmParams(l1=cfg.l1, l2=cfg.l2), np.array(q))
     F_p = np.linalg.solve(J.T, tau_p)
     F_pd = np.linalg.solve(J.T, pd_2_2(cfg, t, q, dq, keep_measured_x=True))
     assert abs(F_p[0]) <= 1e-9 * max(1.0, np.abs(F_pd).max())
@@ -205,8 +209,9 @@ def test_position_without_selection_is_2_2_literally(t, q, dq):
 def test_desired_path_is_the_papers(t):
     """r_d(t) = [wall_x + f_d / k_e, 0.5 + 0.007 t] (k_e = 75 N/m, README) and dr_d = [0, 0.007] (paper, Section 4)."""
     r_d, dr_d = PositionController(PositionConfig()).desired(t)
+    assert isinstance(r_d, tuple) and isinstance(dr_d, tuple)
     np.testing.assert_allclose(r_d, [1.6 + 5.0 / 75.0, 0.5 + 0.007 * t], rtol=1e-15)
-    np.testing.assert_array_equal(dr_d, [0.0, 0.007])
+    assert dr_d == (0.0, 0.007)
 
 
 def test_position_torque_vanishes_on_the_desired_path():
@@ -217,9 +222,9 @@ def test_position_torque_vanishes_on_the_desired_path():
         ctrl = PositionController(cfg)
         arm = ArmParams(l1=cfg.l1, l2=cfg.l2)
         r_d, dr_d = ctrl.desired(t)
-        q_d = inverse_kinematics(arm, r_d, cfg.elbow)
-        dq_d = np.linalg.solve(jacobian(arm, q_d), dr_d)
-        np.testing.assert_allclose(ctrl.step(t, q_d, dq_d), 0.0, atol=1e-9)
+        q_d = inverse_kinematics(arm, np.array(r_d), cfg.elbow)
+        dq_d = np.linalg.solve(jacobian(arm, q_d), np.array(dr_d))
+        np.testing.assert_allclose(ctrl.step(t, tuple(q_d.tolist()), tuple(dq_d.tolist())), 0.0, atol=1e-9)
 
 
 def test_position_target_out_of_reach_is_clamped_not_fatal():
@@ -227,9 +232,10 @@ def test_position_target_out_of_reach_is_clamped_not_fatal():
     cfg = PositionConfig()
     arm = ArmParams(l1=cfg.l1, l2=cfg.l2)
     q = inverse_kinematics(arm, np.array([1.75, -0.3]), "up")  # x = 1.75 with y_d = 0.5: |r_d| > 1.8
-    tau_p = PositionController(cfg).step(0.0, q, np.zeros(2))
+    tau_p = PositionController(cfg).step(0.0, tuple(q.tolist()), (0.0, 0.0))
     assert np.all(np.isfinite(tau_p))
-    assert abs(np.linalg.solve(jacobian(arm, q).T, tau_p)[0]) < 1e-9 * max(1.0, np.abs(tau_p).max())
+    assert np.abs(tau_p).max() > 0.0  # the y error of 0.8 m does push
+    assert abs(np.linalg.solve(jacobian(arm, q).T, np.array(tau_p))[0]) < 1e-9 * max(1.0, np.abs(tau_p).max())
 
 
 def test_wrench_low_pass_filter_is_first_order():
@@ -237,21 +243,65 @@ def test_wrench_low_pass_filter_is_first_order():
     dt, fc = 0.001, 20.0
     cfg = ForceConfig(controller="pd", wrench_cutoff_hz=fc)
     ctrl = ForceController(cfg, ArmParams(), RanParams())
-    q, dq = np.array([0.45, -1.05]), np.zeros(2)
-    ctrl.step(0.0, q, dq, np.array([0.0, 0.0]))
+    q, dq = (0.45, -1.05), (0.0, 0.0)
+    ctrl.step(0.0, q, dq, (0.0, 0.0))
     a = dt / (dt + 1.0 / (2.0 * np.pi * fc))
     for k in range(1, 6):
-        _, fs = ctrl.step(k * dt, q, dq, np.array([10.0, 0.0]))
+        _, fs = ctrl.step(k * dt, q, dq, (10.0, 0.0))
         assert fs.e_f + cfg.f_d == pytest.approx(10.0 * (1.0 - (1.0 - a) ** k), rel=1e-12)
 
 
 def test_no_network_growth_or_learning_on_an_impact():
     """Above learning_max_error the RBFLN neither grows nor learns; below it, it does."""
     cfg = ForceConfig(learning_law="adaptive", learning_max_error=20.0)
-    q, dq = np.array([0.45, -1.05]), np.array([0.5, -0.5])
+    q, dq = np.array([0.45, -1.05]), (0.5, -0.5)
     for f_x, grows in ((100.0, False), (-5.0, True)):
         ctrl = ForceController(cfg, ArmParams(), RanParams())
         for k in range(5):
-            ctrl.step(k * 0.001, q + 0.1 * k, dq, np.array([f_x, 0.0]))
+            ctrl.step(k * 0.001, tuple((q + 0.1 * k).tolist()), dq, (f_x, 0.0))
         assert (ctrl.net.n_units > 0) == grows
-        assert bool(np.any(ctrl.net.V != 0.0)) == grows
+        assert any(v != 0.0 for v in ctrl.net.V) == grows
+
+
+def test_network_error_is_omega_r_from_the_normal_row_of_2_4():
+    """The error RAN grows on is omega_r - y_prev, with omega_r = n^T (M_r ddr + C_r dr + G_r) + f_n - U_prev over
+    the last period (ddr by backward difference): a new unit's weight is that error, its centre X = [q, dq]."""
+    arm = NOMINAL_ARMS["vertical"]  # G_r enters too
+    cfg = FORCE_CONFIGS["paper"]
+    ctrl = ForceController(cfg, arm, RanParams())
+    dt = 1e-3
+    q0, dq0, f0 = (0.35, -0.9), (0.4, -0.7), (5.2, 0.0)
+    q1, dq1, f1 = (0.3504, -0.9007), (0.45, -0.62), (5.3, 0.1)
+    _, s0 = ctrl.step(0.0, q0, dq0, f0)
+    assert ctrl.net.n_units == 0  # dt = 0 on the first call: nothing to difference yet
+    _, s1 = ctrl.step(dt, q1, dq1, f1)
+    assert s0.nn_output == 0.0 and s1.nn_output == 0.0  # empty network, V = 0 under the paper's law
+    dr0 = jacobian(arm, np.array(q0)) @ np.array(dq0)
+    dr1 = jacobian(arm, np.array(q1)) @ np.array(dq1)
+    M_r, C_r, G_r = cartesian_dynamics(arm, np.array(q1), np.array(dq1))
+    omega_r = M_r[0] @ ((dr1 - dr0) / dt) + C_r[0] @ dr1 + G_r[0] + f1[0] - s0.U
+    assert abs(omega_r) > RanParams().e_min and M_r[0, 1] != 0.0 and C_r[0, 1] != 0.0  # the off-diagonal terms count
+    assert ctrl.net.n_units == 1
+    assert ctrl.net.W[0] == pytest.approx(omega_r, rel=1e-9)
+    assert ctrl.net.centres[0] == (*q1, *dq1)
+
+
+def test_network_is_frozen_while_out_of_contact():
+    """After contact is lost (guarded), the network neither learns, grows nor prunes: what it learnt in contact
+    waits for the next contact, however long the tool is off the wall."""
+    window = 5  # steps; a short MRAN window, so that pruning would show within the run
+    cfg = ForceConfig(contact_transition="guarded", contact_threshold=0.5, learning_law="adaptive")
+    ctrl = ForceController(cfg, ArmParams(), RanParams(prune_window=window))
+    k = 0
+    for q, dq in zip(SEQ_Q[:20], SEQ_DQ[:20]):  # in contact: the network grows
+        ctrl.step(k * SEQ_DT, tuple(q.tolist()), tuple(dq.tolist()), (6.0, 0.0))
+        k += 1
+    net = ctrl.net
+    assert net.n_units >= 2 and any(net.V)
+    learnt = (list(net.centres), list(net.W), list(net.V), list(net.idle_steps), net.added, net.pruned)
+    for q, dq in zip(SEQ_Q[20:], SEQ_DQ[20:]):  # 4 prune windows off the wall, at inputs far from most units
+        _, state = ctrl.step(k * SEQ_DT, tuple(q.tolist()), tuple(dq.tolist()), (0.0, 0.0))
+        k += 1
+        assert not state.in_contact and state.nn_output == 0.0
+    assert len(SEQ_Q) - 20 >= 3 * window
+    assert (list(net.centres), list(net.W), list(net.V), list(net.idle_steps), net.added, net.pruned) == learnt

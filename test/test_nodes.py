@@ -61,9 +61,9 @@ def test_force_controller_pairs_state_and_wrench_by_exact_stamp():
         assert tau.msgs == [], "answered a joint state without its wrench"
         wr.publish(m.wrench(0, f))
         p.spin_until(lambda: len(tau.msgs) == 1, TIMEOUT, "the torque for stamp 0")
-        expected, fs = ref.step(0.0, np.array(Q), np.array(DQ), f)
+        expected, fs = ref.step(0.0, tuple(Q), tuple(DQ), tuple(f))
         assert tau.stamps() == [0]
-        assert m.effort(tau.msgs[0]).tolist() == expected.tolist()
+        assert list(m.effort(tau.msgs[0])) == list(expected)
         assert tau.msgs[0].name == list(NAMES)
         p.spin_until(lambda: len(state.msgs) == 1, TIMEOUT, "the force-loop state")
         assert dict(zip(state.msgs[0].name, state.msgs[0].position))["e_f"] == fs.e_f
@@ -75,9 +75,9 @@ def test_force_controller_pairs_state_and_wrench_by_exact_stamp():
         assert tau.stamps() == [0]
         js.publish(state_msg(2, Q, DQ))
         p.spin_until(lambda: len(tau.msgs) == 2, TIMEOUT, "the torque for stamp 2")
-        expected, _ = ref.step(ns_to_s(2 * DT_NS), np.array(Q), np.array(DQ), f)
+        expected, _ = ref.step(ns_to_s(2 * DT_NS), tuple(Q), tuple(DQ), tuple(f))
         assert tau.stamps() == [0, 2 * DT_NS]
-        assert m.effort(tau.msgs[1]).tolist() == expected.tolist()
+        assert list(m.effort(tau.msgs[1])) == list(expected)
         # A wrench older than the last paired stamp is out of order: refused, no answer.
         wr.publish(m.wrench(DT_NS, f))
         p.spin_for(QUIET)
@@ -85,7 +85,7 @@ def test_force_controller_pairs_state_and_wrench_by_exact_stamp():
         # A repeated request for the last step gets the same answer; the network is not stepped twice.
         js.publish(state_msg(2, Q, DQ))
         p.spin_until(lambda: len(tau.msgs) == 3, TIMEOUT, "the repeated answer")
-        assert m.effort(tau.msgs[2]).tolist() == expected.tolist()
+        assert list(m.effort(tau.msgs[2])) == list(expected)
 
 
 def test_position_controller_answers_each_state_with_its_stamp():
@@ -101,7 +101,7 @@ def test_position_controller_answers_each_state_with_its_stamp():
         p.spin_until(lambda: len(tau.msgs) == 3, TIMEOUT, "three torques")
         assert tau.stamps() == [0, DT_NS, 5 * DT_NS]
         for k, msg in zip((0, 1, 5), tau.msgs):
-            assert m.effort(msg).tolist() == ref.step(ns_to_s(k * DT_NS), np.array(Q), np.array(DQ)).tolist()
+            assert list(m.effort(msg)) == list(ref.step(ns_to_s(k * DT_NS), tuple(Q), tuple(DQ)))
 
 
 def test_torque_mixer_sums_torques_of_the_same_stamp_only():
@@ -118,7 +118,7 @@ def test_torque_mixer_sums_torques_of_the_same_stamp_only():
         tp.publish(m.torque(DT_NS, NAMES, np.array([0.25, 0.5])))
         p.spin_until(lambda: len(cmd.msgs) == 1, TIMEOUT, "the command for stamp 1")
         assert cmd.stamps() == [DT_NS]
-        assert m.effort(cmd.msgs[0]).tolist() == [10.25, 20.5]
+        assert list(m.effort(cmd.msgs[0])) == [10.25, 20.5]
         # The older, never-completed stamp 0 stays unanswered even when its partner comes late.
         tf.publish(m.torque(0, NAMES, np.array([1.0, 1.0])))
         p.spin_for(QUIET)
@@ -141,8 +141,8 @@ def test_sim_node_steps_only_on_the_command_for_its_current_stamp():
         cmd = p.node.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)
         p.spin_until(lambda: len(js[0].msgs) == 1 and len(wrench.msgs) == 1, TIMEOUT, "the first state")
         first = js[0].msgs[0]
-        assert m.stamp_ns(first) == 0 and list(first.position) == ref.q.tolist()
-        assert m.force_vector(wrench.msgs[0]).tolist() == ref.measure().f.tolist()
+        assert m.stamp_ns(first) == 0 and list(first.position) == list(ref.q)
+        assert list(m.force_vector(wrench.msgs[0])) == list(ref.measure().f)
         cmd.publish(m.torque(5 * DT_NS, NAMES, np.array([9.0, 9.0])))  # not the current stamp: ignored
         p.spin_for(QUIET)
         assert len(js[0].msgs) == 1
@@ -154,7 +154,7 @@ def test_sim_node_steps_only_on_the_command_for_its_current_stamp():
                 p.spin_until(lambda: len(js[0].msgs) == k + 2, TIMEOUT, f"state {k + 1}")
                 s = js[0].msgs[k + 1]
                 assert m.stamp_ns(s) == (k + 1) * DT_NS
-                assert list(s.position) == ref.q.tolist() and list(s.velocity) == ref.dq.tolist()
-                assert list(s.effort) == tau.tolist()
+                assert list(s.position) == list(ref.q) and list(s.velocity) == list(ref.dq)
+                assert list(s.effort) == list(ref.tau)
         p.spin_until(lambda: procs[0].poll() is not None, TIMEOUT, "the sim to exit at the end of the run")
         assert procs[0].returncode == 0

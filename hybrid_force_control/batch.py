@@ -1,0 +1,221 @@
+"""Batched offline engine: many scenarios that differ in their plant, stepped together in numpy.
+
+A batch shares the controllers' configuration (the laws, gains and nominal models) and the
+time base; the true plant (arm masses, wall, friction, disturbance) may differ per lane, which
+is what a robustness sweep varies. Each plant number becomes an array over the lanes, and the
+Simulator, PositionController, ForceController and Mixer of the single-run engine step all lanes
+at once with the VECTOR ops of hybrid_force_control.lanes. The network is BatchRbfln, the
+Rbfln of rbfln.py in arrays: fixed capacity max_units per lane with an active mask; a unit
+goes into the lowest free slot.
+
+A lane is the single run of its scenario up to floating-point rounding (the sums run in a
+different order); test_batch checks that the metrics agree. A lane that diverges turns NaN
+and counts as not converged; the other lanes are not affected.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Callable, Sequence
+
+import numpy as np
+
+from hybrid_force_control.engine import PROGRESS_EVERY, Scenario
+from hybrid_force_control.force import ForceController
+from hybrid_force_control.lanes import VECTOR
+from hybrid_force_control.metrics import Signals, compute
+from hybrid_force_control.mixer import Mixer
+from hybrid_force_control.params import ConfigError
+from hybrid_force_control.position import PositionController
+from hybrid_force_control.rbfln import N_INPUTS, RanParams
+from hybrid_force_control.timebase import ns_to_s
+from sim_node.simulator import Simulator
+
+
+def stack(items: Sequence) -> SimpleNamespace:
+    """Dataclass instances of one type as one namespace: a number field becomes an array over the
+    items, a tuple of numbers a tuple of arrays; a text or flag field must be the same in all."""
+    out = {}
+    for f in dataclasses.fields(items[0]):
+        values = [getattr(item, f.name) for item in items]
+        first = values[0]
+        if isinstance(first, (str, bool)):
+            if any(v != first for v in values):
+                raise ConfigError(f"{f.name} must be the same in every scenario of a batch")
+            out[f.name] = first
+        elif isinstance(first, tuple):
+            out[f.name] = tuple(np.array(column, dtype=float) for column in zip(*values))
+        else:
+            out[f.name] = np.array(values, dtype=float)
+    return SimpleNamespace(**out)
+
+
+class BatchRbfln:
+    """The RBFLN of rbfln.Rbfln for `lanes` runs at once, with the same methods on arrays."""
+
+    def __init__(self, ran: RanParams, lanes: int) -> None:
+        self.configure(ran)
+        cap = ran.max_units
+        self.centres = np.zeros((lanes, cap, N_INPUTS))
+        self.widths = np.ones((lanes, cap))
+        self.W = np.zeros((lanes, cap))
+        self.V = np.zeros((lanes, N_INPUTS + 1))
+        self.active = np.zeros((lanes, cap), dtype=bool)
+        self.idle_steps = np.zeros((lanes, cap), dtype=np.int64)
+        self.added = np.zeros(lanes, dtype=np.int64)
+        self.pruned = np.zeros(lanes, dtype=np.int64)
+        self.used = 0  # slots [0, used) may be active in some lane; the rest are free everywhere
+
+    def configure(self, ran: RanParams) -> None:
+        self.ran = ran
+        self.scale = np.asarray(ran.input_scale, dtype=float)
+
+    @property
+    def n_units(self) -> np.ndarray:
+        return self.active.sum(axis=1)
+
+    def delta(self, t: float) -> float:
+        r = self.ran
+        return max(r.delta_min, r.delta_max * float(np.exp(-t / r.delta_tau)))
+
+    def features(self, X: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """(phi (lanes, used), nearest (lanes,)): see Rbfln.features."""
+        u = self.used
+        if u == 0:
+            return np.zeros((self.W.shape[0], 0)), np.full(self.W.shape[0], np.inf)
+        diff = np.stack(X, axis=-1)[:, None, :] - self.centres[:, :u]
+        diff *= self.scale
+        d2 = np.einsum("lki,lki->lk", diff, diff)
+        active = self.active[:, :u]
+        w = self.widths[:, :u]
+        phi = np.exp(-d2 / (w * w))
+        phi[~active] = 0.0
+        d2[~active] = np.inf
+        return phi, np.sqrt(d2.min(axis=1))
+
+    def output(self, phi: np.ndarray, X: tuple) -> np.ndarray:
+        V = self.V
+        return np.einsum("lk,lk->l", phi, self.W[:, :phi.shape[1]]) + V[:, 0] + V[:, 1] * X[0] + V[:, 2] * X[1] + V[:, 3] * X[2] + V[:, 4] * X[3]
+
+    def learn(self, phi, X, s, gain_w, gain_v, eta, lam, dt, enabled) -> None:
+        u = phi.shape[1]
+        off = ~np.asarray(enabled)
+        gw, gv = dt * gain_w * s, dt * gain_v * s
+        W = (1.0 - dt * eta) * self.W[:, :u] + gw[:, None] * phi
+        V = (1.0 - dt * lam) * self.V
+        V[:, 0] += gv
+        for i in range(N_INPUTS):
+            V[:, i + 1] += gv * X[i]
+        if off.any():
+            W[off], V[off] = self.W[:, :u][off], self.V[off]
+        self.W[:, :u], self.V = W, V
+
+    def grow(self, X, nearest, error, t, enabled) -> None:
+        r = self.ran
+        delta = self.delta(t)
+        free = ~self.active
+        add = enabled & (np.abs(error) > r.e_min) & (nearest > delta) & free.any(axis=1)
+        if not add.any():
+            return
+        lanes = np.flatnonzero(add)
+        slots = np.argmax(free[lanes], axis=1)
+        self.centres[lanes, slots] = np.stack(X, axis=-1)[lanes]
+        d = nearest[lanes]
+        self.widths[lanes, slots] = r.kappa * np.where(np.isfinite(d), d, delta)
+        self.W[lanes, slots] = error[lanes]
+        self.active[lanes, slots] = True
+        self.idle_steps[lanes, slots] = 0
+        self.added[lanes] += 1
+        self.used = max(self.used, int(slots.max()) + 1)
+
+    def prune(self, phi, enabled) -> None:
+        u = self.used
+        if u == 0:
+            return
+        active = self.active[:, :u]
+        if phi.shape[1] < u:  # units added after phi was computed contribute nothing this step
+            phi = np.pad(phi, ((0, 0), (0, u - phi.shape[1])))
+        contribution = np.abs(self.W[:, :u] * phi)
+        bound = self.ran.prune_threshold * contribution.max(axis=1, keepdims=True)
+        on = active & np.asarray(enabled).reshape(-1, 1)
+        idle = self.idle_steps[:, :u]
+        idle[:] = np.where(on, np.where(contribution <= bound, idle + 1, 0), idle)
+        drop = on & (idle >= self.ran.prune_window)
+        if drop.any():
+            active[drop] = False
+            self.W[:, :u][drop] = 0.0
+            idle[drop] = 0
+            self.pruned += drop.sum(axis=1)
+            still = np.flatnonzero(self.active.any(axis=0))
+            self.used = int(still[-1]) + 1 if still.size else 0
+
+
+@dataclass
+class BatchRun:
+    """What a sweep needs of every lane: the metric signals, one row per step, one column per lane."""
+
+    t: np.ndarray  # (N,) s
+    f: np.ndarray  # (N, lanes) N, normal force on the wall
+    x: np.ndarray  # (N, lanes) m
+    y: np.ndarray  # (N, lanes) m
+    y_d: np.ndarray  # (N,) m
+    n_units: np.ndarray  # (N, lanes)
+    peak_tau: np.ndarray  # (lanes, 2) N m, max |tau| per joint
+    f_d: float
+    x_d: np.ndarray  # (lanes,) m, where each lane's wall gives f_d
+
+    def metrics(self, lane: int) -> dict:
+        """The metrics of hybrid_force_control.metrics for one lane."""
+        s = Signals(
+            t=self.t, f=self.f[:, lane], r=np.stack((self.x[:, lane], self.y[:, lane]), axis=-1), y_d=self.y_d,
+            tau=self.peak_tau[lane][None, :], n_units=self.n_units[:, lane], f_d=self.f_d, x_d=float(self.x_d[lane]),
+        )
+        return compute(s)
+
+
+def check_batch(scenarios: Sequence[Scenario]) -> None:
+    """A batch needs one time base and one controller configuration."""
+    if not scenarios:
+        raise ConfigError("a batch needs at least one scenario")
+    first = scenarios[0]
+    for name in ("sim", "position", "force", "force_arm", "ran", "mixer"):
+        if any(getattr(s, name) != getattr(first, name) for s in scenarios):
+            raise ConfigError(f"every scenario of a batch needs the same {name} configuration; only the plant may differ")
+
+
+def run_batch(scenarios: Sequence[Scenario], progress: Callable[[int, int], None] | None = None) -> BatchRun:
+    """Run every scenario for sim.duration, all lanes in one numpy loop."""
+    check_batch(scenarios)
+    first = scenarios[0]
+    lanes = len(scenarios)
+    plant = SimpleNamespace(**{name: stack([getattr(s.plant, name) for s in scenarios]) for name in ("arm", "contact", "disturbance")})
+    sim = Simulator(plant, first.sim, VECTOR, lanes)
+    position = PositionController(first.position, VECTOR)
+    force = ForceController(first.force, first.force_arm, first.ran, VECTOR, BatchRbfln(first.ran, lanes))
+    mixer = Mixer(first.mixer, VECTOR)
+    n = first.sim.steps
+    f, x, y = (np.empty((n, lanes)) for _ in range(3))
+    units = np.empty((n, lanes), dtype=np.int16)
+    y_d = np.empty(n)
+    peak = np.zeros((lanes, 2))
+    with np.errstate(all="ignore"):  # a diverging lane turns NaN; the others go on
+        for k in range(n):
+            m = sim.measure()
+            t = ns_to_s(m.t_ns)
+            tau_p = position.step(t, m.q, m.dq)
+            tau_f, fs = force.step(t, m.q, m.dq, m.f)
+            tau = mixer.step(t, tau_p, tau_f)
+            f[k], x[k], y[k] = m.f[0], m.r[0], m.r[1]
+            units[k] = fs.n_units
+            y_d[k] = position.desired(t)[0][1]
+            np.maximum(peak[:, 0], np.abs(tau[0]), out=peak[:, 0])
+            np.maximum(peak[:, 1], np.abs(tau[1]), out=peak[:, 1])
+            sim.advance(tau)
+            if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == n):
+                progress(k + 1, n)
+    contact = plant.contact
+    return BatchRun(
+        t=np.arange(n) * first.sim.dt_ns / 1e9, f=f, x=x, y=y, y_d=y_d, n_units=units, peak_tau=peak,
+        f_d=first.force.f_d, x_d=np.broadcast_to(contact.wall_x + first.force.f_d / contact.wall_stiffness, (lanes,)),
+    )
