@@ -5,6 +5,7 @@ The two inputs are paired by exact stamp; the law is selected by `controller: pd
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
@@ -26,9 +27,9 @@ INPUTS = (m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH)
 class ForceControllerNode(Node):
     """Runs one force-loop step per stamp for which both a valid joint state and a valid wrench arrived."""
 
-    def __init__(self) -> None:
-        super().__init__("force_controller")
-        self.params = NodeParameters(self, "force_controller")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("force_controller", **kwargs)  # kwargs: rclpy Node options, e.g. cli_args in a composed process
+        self.params = NodeParameters(self, "force_controller", kwargs.get("cli_args"))
         self.names = self.params.get(ForceConfig).joint_names
         self.diag = Diagnostics(self)
         self.reset()

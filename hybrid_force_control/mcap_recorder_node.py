@@ -53,7 +53,7 @@ class McapRecorder(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("mcap_recorder", **kwargs)
-        config: RecorderConfig = NodeParameters(self, "mcap_recorder").get(RecorderConfig)
+        config: RecorderConfig = NodeParameters(self, "mcap_recorder", kwargs.get("cli_args")).get(RecorderConfig)
         bag_path, topics, period = config.bag_path, config.topics, config.discovery_period
         self.queue_depth = config.queue_depth
         if not bag_path:

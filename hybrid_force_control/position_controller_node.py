@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -17,9 +18,9 @@ from hybrid_force_control.timebase import ns_to_s
 class PositionControllerNode(Node):
     """Answers every valid joint state with tau_p stamped like it; a repeated stamp gets the same answer."""
 
-    def __init__(self) -> None:
-        super().__init__("position_controller")
-        self.params = NodeParameters(self, "position_controller")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("position_controller", **kwargs)  # kwargs: rclpy Node options, e.g. cli_args in a composed process
+        self.params = NodeParameters(self, "position_controller", kwargs.get("cli_args"))
         self.controller = PositionController(self.params.get(PositionConfig))
         self.names = self.controller.config.joint_names
         self.diag = Diagnostics(self)

@@ -68,11 +68,12 @@ def params_files(argv: Sequence[str]) -> list[str]:
 class NodeParameters:
     """Declares, validates and holds the configuration dataclasses of one node."""
 
-    def __init__(self, node: Node, node_name: str) -> None:
+    def __init__(self, node: Node, node_name: str, cli_args: Sequence[str] | None = None) -> None:
+        """cli_args: the node's own ROS arguments (rclpy Node(cli_args=...)), checked like the process's."""
         self.node = node
         self.node_name = node_name
         self.classes = NODE_PARAMS[node_name]
-        for path in params_files(sys.argv):  # the offline engine's rules, before rclpy's own
+        for path in params_files(sys.argv) + params_files(cli_args or ()):  # the offline engine's rules, before rclpy's own
             values = read_parameter_file(path)[node_name]
             core = {k: v for k, v in values.items() if k not in ROS_BUILTIN}
             try:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import Any
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
@@ -31,9 +32,9 @@ CHECK_PERIOD_S = 0.005  # s, how often waiting torques are checked against partn
 class TorqueMixerNode(Node):
     """Publishes tau = tau_p + tau_f, limited, for every stamp; covers for a silent controller."""
 
-    def __init__(self) -> None:
-        super().__init__("torque_mixer")
-        self.params = NodeParameters(self, "torque_mixer")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("torque_mixer", **kwargs)  # kwargs: rclpy Node options, e.g. cli_args in a composed process
+        self.params = NodeParameters(self, "torque_mixer", kwargs.get("cli_args"))
         self.names = self.params.get(MixerConfig).joint_names
         self.diag = Diagnostics(self)
         self.reset()

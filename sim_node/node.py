@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
@@ -50,9 +51,9 @@ WATCHDOG = "watchdog"
 
 
 class SimNode(Node):
-    def __init__(self) -> None:
-        super().__init__("sim_node")
-        self.params = NodeParameters(self, "sim_node")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("sim_node", **kwargs)  # kwargs: rclpy Node options, e.g. cli_args in a composed process
+        self.params = NodeParameters(self, "sim_node", kwargs.get("cli_args"))
         self.node_params: SimNodeParams = self.params.get(SimNodeParams)
         sim_params: SimParams = self.params.get(SimParams)
         self.sim = Simulator(self.plant_from_params(), sim_params)
