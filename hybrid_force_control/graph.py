@@ -45,6 +45,21 @@ def executable(name: str, env: dict[str, str] | None = None) -> Path:
     raise ConfigError(f"package {PACKAGE} is not in the ament index of AMENT_PREFIX_PATH={env['AMENT_PREFIX_PATH']}")
 
 
+def node_arguments(name: str, params_file: Path, overrides: Sequence[str] = (), ros_args: Sequence[str] = ()) -> list[str]:
+    """The ROS arguments node `name` is started with: the parameter file, further ROS
+    arguments such as remaps, and `-p name:key:=value` overrides. The same list is a process's
+    command line (the graph) or a node's cli_args (composed mode)."""
+    argv = ["--ros-args", "--params-file", str(params_file), *ros_args]
+    for o in overrides:
+        argv += ["-p", f"{name}:{o}"]  # node-qualified, so it wins over the file's node block
+    return argv
+
+
+def sim_overrides(overrides: Sequence[str], mode: str, extra_subscribers: int) -> list[str]:
+    """The sim's overrides for a run: the user's, then the pacing and the recorder's subscriptions."""
+    return [*overrides, f"mode:={mode}", f"extra_subscribers:={extra_subscribers}"]
+
+
 @dataclass
 class GraphRun:
     """Outcome of one graph run."""
@@ -67,9 +82,7 @@ class Graph:
     def start(self, name: str, overrides: Sequence[str] = (), ros_args: Sequence[str] = (), params_file: Path | None = None) -> subprocess.Popen:
         """Start node `name` with the scenario file (or params_file), `-p name:key:=value`
         overrides and further ROS arguments such as remaps."""
-        argv = [str(executable(name, self.env)), "--ros-args", "--params-file", str(params_file or self.config), *ros_args]
-        for o in overrides:
-            argv += ["-p", f"{name}:{o}"]  # node-qualified, so it wins over the file's node block
+        argv = [str(executable(name, self.env)), *node_arguments(name, params_file or self.config, overrides, ros_args)]
         log = open(self.logs / f"{name}.log", "wb")
         self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
         log.close()
@@ -124,7 +137,7 @@ def run_graph(
     result = GraphRun(bag=bag, logs=logs)
     started = time.monotonic()
     overrides = overrides or {}
-    sim_overrides = [*overrides.get("sim_node", []), f"mode:={mode}", "extra_subscribers:=1"]
+    sim_args = sim_overrides(overrides.get("sim_node", []), mode, extra_subscribers=1)
     context = rclpy.Context()
     # No rclpy signal handlers here: Ctrl-C must raise KeyboardInterrupt so the nodes get stopped.
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -138,7 +151,7 @@ def run_graph(
             graph.start("mcap_recorder", [*overrides.get("mcap_recorder", []), f"bag_path:={bag}"])
             for name in ("position_controller", "force_controller", "torque_mixer"):
                 graph.start(name, overrides.get(name, []))
-            sim = graph.start("sim_node", sim_overrides)
+            sim = graph.start("sim_node", sim_args)
             while sim.poll() is None:
                 executor.spin_once(timeout_sec=0.1)
                 dead = [n for n, p in graph.procs.items() if p.poll() is not None and n != "sim_node"]
