@@ -16,6 +16,7 @@ from hybrid_force_control.config import load_scenario, parse_overrides, scenario
 from hybrid_force_control.engine import Scenario, run, signals
 from hybrid_force_control.metrics import compute
 from hybrid_force_control import bagtools, play, replay, report
+from hybrid_force_control.composed import DEFAULT_EXECUTOR, EXECUTORS, run_composed
 from hybrid_force_control.graph import run_graph
 from hybrid_force_control.params import ConfigError
 from sim_node.simulator import PlantDiverged
@@ -78,7 +79,16 @@ def default_bag(config: str) -> Path:
     return Path("bags") / f"{Path(config).stem}_{time.strftime('%Y%m%d_%H%M%S')}"
 
 
+def ros_overrides(overrides: dict[str, dict]) -> dict[str, list[str]]:
+    """{node: ['key:=value', ...]} for `-p`, from parse_overrides' {node: {key: value}}."""
+    return {node: [f"{k}:={v!r}" if isinstance(v, str) else f"{k}:={json.dumps(v)}" for k, v in values.items()] for node, values in overrides.items()}
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    if args.offline and args.composed:
+        raise ConfigError("--offline and --composed exclude each other")
+    if args.executor is not None and not args.composed:
+        raise ConfigError("--executor applies to --composed runs only")
     overrides = parse_overrides(args.set)
     if args.duration is not None:
         overrides.setdefault("sim_node", {})["duration"] = float(args.duration)
@@ -96,18 +106,37 @@ def cmd_run(args: argparse.Namespace) -> int:
         m = scenario_metrics(scenario, label, progress=show_progress, bag=bag)
         if bag is not None:
             write_parameter_file(params, bag / SCENARIO_FILE)
+    elif args.composed and bag is None:
+        # No bag, no recorder: the run's speed is all there is to report.
+        bar = Progress(label, scenario.sim.duration) if show_progress else None
+        executor = args.executor or DEFAULT_EXECUTOR
+        result = run_composed(args.config, None, args.mode, progress=(lambda t: bar.at(t)) if bar else None, overrides=ros_overrides(overrides), executor=executor)
+        if bar:
+            bar.at(scenario.sim.duration)
+        m = {"steps": result.steps, "stepping_s": round(result.stepping_s, 3), "steps_per_s": round(result.steps_per_s, 1), "wall_s": round(result.wall_s, 3)}
+        print(f"{label}: composed {args.mode} run ({executor} executor), {result.steps} of {scenario.sim.steps} steps in {result.stepping_s:.1f} s "
+              f"({result.steps_per_s:.0f} steps/s); no bag", file=sys.stderr)
+        if args.mode == "lockstep" and result.steps != scenario.sim.steps:
+            print(f"hfc: the sim completed {result.steps} steps, expected {scenario.sim.steps}", file=sys.stderr)
+            return 1
     else:
         bag = bag or default_bag(args.config)
         bar = Progress(label, scenario.sim.duration) if show_progress else None
-        ros_overrides = {node: [f"{k}:={v!r}" if isinstance(v, str) else f"{k}:={json.dumps(v)}" for k, v in values.items()] for node, values in overrides.items()}
-        result = run_graph(args.config, bag, args.mode, progress=(lambda t: bar.at(t)) if bar else None, overrides=ros_overrides)
+        show = (lambda t: bar.at(t)) if bar else None
+        if args.composed:
+            executor = args.executor or DEFAULT_EXECUTOR
+            result = run_composed(args.config, bag, args.mode, progress=show, overrides=ros_overrides(overrides), executor=executor)
+            how = f"composed {args.mode} run ({executor} executor, {result.steps_per_s:.0f} steps/s)"
+        else:
+            result = run_graph(args.config, bag, args.mode, progress=show, overrides=ros_overrides(overrides))
+            how = f"{args.mode} graph run"
         write_parameter_file(params, bag / SCENARIO_FILE)
         if bar:
             bar.at(scenario.sim.duration)
         sig = signals_from_bag(bag, scenario)
         m = {**identify(scenario), **compute(sig)}
         steps = len(sig.t)
-        print(f"{label}: {args.mode} graph run, {steps} of {scenario.sim.steps} steps in {result.wall_s:.1f} s wall; bag {bag}", file=sys.stderr)
+        print(f"{label}: {how}, {steps} of {scenario.sim.steps} steps in {result.wall_s:.1f} s wall; bag {bag}", file=sys.stderr)
         if args.mode == "lockstep" and steps != scenario.sim.steps:
             print(f"hfc: the bag holds {steps} complete steps, expected {scenario.sim.steps}", file=sys.stderr)
             return 1
@@ -169,6 +198,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--offline", action="store_true", help="run the offline engine (no ROS, no DDS)")
     p.add_argument("--bag", help="bag directory to write (graph runs default to bags/<config>_<time>)")
     p.add_argument("--overwrite", action="store_true", help="replace the bag if it exists")
+    p.add_argument("--composed", action="store_true", help="run every node in this process on one executor (records only with --bag)")
+    p.add_argument("--executor", choices=EXECUTORS, help=f"executor of a --composed run (default {DEFAULT_EXECUTOR}, the faster here)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="graph run pacing")
     p.add_argument("--duration", type=float, help="simulated seconds, instead of the config's")
     p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="override one parameter of one node (repeatable), e.g. sim_node.dt=0.005")

@@ -38,8 +38,9 @@ TOPIC_TAU_F = "/force_controller/torque"
 TOPIC_FORCE_STATE = "/force_controller/state"
 TOPIC_COMMAND = "/joint_torque_command"
 
-# Every topic of the graph: reliable, so lockstep never loses a step, and deep enough for a recorder.
-QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# Every topic of the graph: reliable, so lockstep never loses a step, and deep enough that a recorder
+# falling behind a fast lockstep graph (it shares the cores) catches up instead of losing messages.
+QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE)
 
 WORLD_FRAME = "world"
 STATE_NAMES = ("e_f", "de_f", "x2", "nn_output", "n_units", "in_contact", "U")

@@ -98,7 +98,7 @@ def replay_check(bag: Path, params_file: Path | None = None, progress=None) -> l
         rclpy.try_shutdown(context=context)
     diffs = []
     for t in CONTROLLERS.values():
-        d = np.array([got[t][m.stamp_ns(s)] - expected[t][m.stamp_ns(s)] for s in steps])
+        d = np.array([np.subtract(got[t][m.stamp_ns(s)], expected[t][m.stamp_ns(s)]) for s in steps])
         diffs.append(TopicDiff(t, len(steps), float(np.max(np.abs(d))), float(np.sqrt(np.mean(d**2)))))
     return diffs
 

@@ -20,8 +20,10 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.task import Future
 
 from hybrid_force_control.config import NODE_PARAMS, ROS_BUILTIN, build_node_config, node_parameter_names, read_parameter_file
 from hybrid_force_control.params import ConfigError, kind
@@ -133,6 +135,28 @@ def _all_names() -> frozenset[str]:
     return frozenset().union(*(node_parameter_names(n) for n in NODE_PARAMS))
 
 
+SPIN_SLICE_S = 3600.0  # s; any finite timeout will do, see spin_until
+
+
+def spin_until(node: Node, done: Future) -> None:
+    """Spin node on an EventsExecutor until done completes or rclpy shuts down.
+
+    The EventsExecutor is the fastest executor here across processes: the lockstep floor of four
+    processes measured about 2x that of the SingleThreadedExecutor (benchmarks/floor.py, README
+    "Performance"). In rclpy 7.1.6 its spin(), and spin_once() or spin_until_future_complete()
+    without a timeout, wait on an infinite deadline that returns at once: the loop then holds the
+    event queue's lock and starves the DDS and timer threads, so nothing from another process
+    ever arrives. Every call here therefore has a finite timeout.
+    """
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while node.context.ok() and not done.done():
+            executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE_S)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Init rclpy, spin the node that factory builds, and shut down cleanly (Jazzy-safe).
 
@@ -144,11 +168,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     try:
         node = factory()
         done = getattr(node, "done", None)  # a node that ends by itself sets this Future's result
-        if done is None:
-            rclpy.spin(node)
-        else:
-            rclpy.spin_until_future_complete(node, done)
-            return int(done.result() or 0)
+        spin_until(node, Future() if done is None else done)
+        return int(done.result() or 0) if done is not None else 0
     except ConfigError as exc:
         print(f"{factory.__name__}: {exc}", file=sys.stderr)
         return 2

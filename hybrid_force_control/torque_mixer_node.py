@@ -50,7 +50,7 @@ class TorqueMixerNode(Node):
         self.inputs = StampPairer(2)  # 0: tau_p, 1: tau_f
         self.mixer = Mixer(self.params.get(MixerConfig))
         self.last: tuple[int, JointState] | None = None  # (stamp, command) sent last
-        self.held = [np.zeros(2), np.zeros(2)]  # each controller's last torque
+        self.held = [(0.0, 0.0), (0.0, 0.0)]  # each controller's last torque
         self.silent_steps = [0, 0]
         self.waiting_since: dict[int, float] = {}  # stamp -> monotonic s when its first part came
 
@@ -92,7 +92,7 @@ class TorqueMixerNode(Node):
     def send(self, t_ns: int, parts: list) -> None:
         if self.params.take_pending() is not None:
             self.mixer.config = self.params.get(MixerConfig)
-            self.mixer.limit = np.asarray(self.mixer.config.torque_limit)
+            self.mixer.limit = tuple(float(v) for v in self.mixer.config.torque_limit)
         hold_steps = self.params.get(MixerConfig).hold_steps
         taus = []
         for i, msg in enumerate(parts):
@@ -106,7 +106,7 @@ class TorqueMixerNode(Node):
             self.silent_steps[i] += 1
             holding = self.silent_steps[i] <= hold_steps
             self.diag.fault(SOURCES[i], f"{SOURCES[i]} is silent: " + ("holding its last torque" if holding else f"its part is zero after {hold_steps} held step(s)"))
-            taus.append(self.held[i] if holding else np.zeros(2))
+            taus.append(self.held[i] if holding else (0.0, 0.0))
         for k in [k for k in self.waiting_since if k <= t_ns]:
             del self.waiting_since[k]
         out = m.torque(t_ns, self.names, self.mixer.step(ns_to_s(t_ns), taus[0], taus[1]))

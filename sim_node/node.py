@@ -22,6 +22,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
@@ -48,6 +49,8 @@ CONTROLLER_SUBSCRIBERS = {
 }
 SETTLE_S = 0.3  # s, after the graph reports every endpoint, for the last matches to complete
 WATCHDOG = "watchdog"
+
+ACK_TIMEOUT_S = 10.0  # s, for the subscribers to acknowledge the last states before the sim exits
 
 
 class SimNode(Node):
@@ -79,6 +82,8 @@ class SimNode(Node):
         self.safe_steps = 0
         self.misses = 0
         self.ages_ns: list[int] = []
+        self.jitter_ns: list[int] = []  # realtime: |tick interval - dt| of every period
+        self.first_state_at: float | None = None  # monotonic s of the first published state
         self.last_tick_ns: int | None = None
         self.running = False
         self.ready_since: float | None = None
@@ -136,6 +141,8 @@ class SimNode(Node):
     # --- stepping -----------------------------------------------------------------------------
     def publish_state(self, again: bool = False) -> None:
         """Publish the current step's state; again=True for a repeat of the same step."""
+        if self.first_state_at is None:
+            self.first_state_at = time.monotonic()
         s = self.sim.measure()
         self.pubs[m.TOPIC_CLOCK].publish(m.clock(s.t_ns))
         self.pubs[m.TOPIC_JOINT_STATES].publish(m.joint_state(s.t_ns, self.names, s.q, s.dq, s.tau))
@@ -214,8 +221,10 @@ class SimNode(Node):
         if self.done.done():
             return
         now = self.steady.now().nanoseconds
-        if self.last_tick_ns is not None and now - self.last_tick_ns > 1.5 * self.sim.dt_ns:
-            self.misses += 1
+        if self.last_tick_ns is not None:
+            self.jitter_ns.append(abs(now - self.last_tick_ns - self.sim.dt_ns))
+            if now - self.last_tick_ns > 1.5 * self.sim.dt_ns:
+                self.misses += 1
         self.last_tick_ns = now
         fresh = self.latest is not None and time.monotonic() - self.latest[2] <= self.node_params.command_timeout
         if fresh:
@@ -223,7 +232,7 @@ class SimNode(Node):
             self.ages_ns.append(self.sim.t_ns - self.latest[0])
             tau = self.latest[1]
         elif self.latest is None:
-            tau = np.zeros(2)  # before the first command
+            tau = (0.0, 0.0)  # before the first command
         else:
             self.safe_steps += 1
             self.diag.fault(WATCHDOG, f"no valid command for {self.node_params.command_timeout} s ({self.silent_node()} silent): "
@@ -233,7 +242,9 @@ class SimNode(Node):
 
     def finish(self) -> None:
         log = self.get_logger()
-        log.info(f"run complete: {self.sim.k} steps, t = {self.sim.t_ns / 1e9:.3f} s")
+        wall = time.monotonic() - self.first_state_at if self.first_state_at is not None else 0.0
+        rate = f", {self.sim.k / wall:.0f} steps/s" if wall > 0.0 else ""
+        log.info(f"run complete: {self.sim.k} steps, t = {self.sim.t_ns / 1e9:.3f} s, in {wall:.3f} s wall{rate}")
         if self.resent:
             log.warn(f"{self.resent} state(s) were published again after a stalled command")
         if self.safe_steps:
@@ -242,13 +253,20 @@ class SimNode(Node):
             log.warn(f"{self.diag.total_rejected} command(s) rejected")
         if self.node_params.mode == "realtime":
             ages = np.array(self.ages_ns or [0]) / 1e6
+            jitter = np.array(self.jitter_ns or [0]) / 1e6
             log.info(
                 f"deadline misses: {self.misses} of {self.sim.k} periods; command age p50 {np.percentile(ages, 50):.3f} ms, "
-                f"p99 {np.percentile(ages, 99):.3f} ms, max {ages.max():.3f} ms"
+                f"p99 {np.percentile(ages, 99):.3f} ms, max {ages.max():.3f} ms; cycle jitter p50 {np.percentile(jitter, 50):.3f} ms, "
+                f"p99 {np.percentile(jitter, 99):.3f} ms, max {jitter.max():.3f} ms"
             )
         self.diag.values.update(steps=str(self.sim.k), resent=str(self.resent), safe_steps=str(self.safe_steps))
         self.diag.publish()
         if self.node_params.stop_at_end:
+            # Exiting drops whatever DDS has not delivered yet: let every reader (the recorder's
+            # too, which may lag behind a fast graph) acknowledge the last states first.
+            for pub in self.pubs.values():
+                if not pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S)):
+                    log.warn(f"{pub.topic_name}: not every subscriber acknowledged the last messages within {ACK_TIMEOUT_S} s")
             self.done.set_result(0)
 
 

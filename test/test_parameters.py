@@ -220,7 +220,7 @@ def test_accepted_gain_takes_effect_at_the_next_step():
     sc = load_scenario(PD)
     new_p = 80.0  # the file has 57.0
     assert sc.force.controller == "pd" and sc.force.pd_p != new_p
-    q, dq, f = np.array(Q), np.array(DQ), np.array(F)
+    q, dq, f = tuple(Q), tuple(DQ), tuple(F)
     ref = ForceController(sc.force, sc.force_arm, sc.ran)
     expected0, _ = ref.step(0.0, q, dq, f)
     ref.reconfigure(dataclasses.replace(sc.force, pd_p=new_p), sc.force_arm, sc.ran)
@@ -236,19 +236,19 @@ def test_accepted_gain_takes_effect_at_the_next_step():
         js.publish(m.joint_state(0, NAMES, q, dq, np.zeros(2)))
         wr.publish(m.wrench(0, f))
         p.spin_until(lambda: len(torques) == 1, TIMEOUT, "the torque for stamp 0")
-        assert m.effort(torques[0]).tolist() == expected0.tolist()
+        assert list(m.effort(torques[0])) == list(expected0)
         result = set_one(p, "force_controller", "pd_p", new_p)
         assert result.successful, result.reason
         assert get(p, "force_controller", "pd_p") == {"pd_p": new_p}
         # A repeated request for step 0 gets step 0's answer: the change waits for the next step.
         js.publish(m.joint_state(0, NAMES, q, dq, np.zeros(2)))
         p.spin_until(lambda: len(torques) == 2, TIMEOUT, "the repeated torque for stamp 0")
-        assert m.effort(torques[1]).tolist() == expected0.tolist()
+        assert list(m.effort(torques[1])) == list(expected0)
         js.publish(m.joint_state(DT_NS, NAMES, q, dq, np.zeros(2)))
         wr.publish(m.wrench(DT_NS, f))
         p.spin_until(lambda: len(torques) == 3, TIMEOUT, "the torque for stamp 1")
     assert m.stamp_ns(torques[2]) == DT_NS
-    assert m.effort(torques[2]).tolist() == expected1.tolist()
+    assert list(m.effort(torques[2])) == list(expected1)
 
 
 @pytest.mark.parametrize(

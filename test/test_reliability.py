@@ -252,8 +252,8 @@ def test_position_controller_rejects_each_bad_joint_state_and_counts_it():
         # Still alive, still the same law: the answer to a good state is the core's (2.2).
         again = exchange(p, tau, lambda: js.publish(joint_state(T0_NS + 10**9)), [T0_NS + 10**9], "a good state")[0]
         ref = PositionController(load_scenario(PAPER).position)
-        assert list(again.effort) == ref.step(ns_to_s(T0_NS + 10**9), np.array(Q), np.array(DQ)).tolist()
-        assert list(first.effort) == ref.step(ns_to_s(T0_NS), np.array(Q), np.array(DQ)).tolist()
+        assert list(again.effort) == list(ref.step(ns_to_s(T0_NS + 10**9), tuple(Q), tuple(DQ)))
+        assert list(first.effort) == list(ref.step(ns_to_s(T0_NS), tuple(Q), tuple(DQ)))
         alive(procs[0])
         assert_diagnostics(p, diag, "/position_controller", counts)
         alive(procs[0])
@@ -381,7 +381,7 @@ def sim_reference() -> Simulator:
 
 def assert_state_is(msg: JointState, ref: Simulator) -> None:
     assert m.stamp_ns(msg) == ref.t_ns
-    assert list(msg.position) == ref.q.tolist() and list(msg.velocity) == ref.dq.tolist()
+    assert list(msg.position) == list(ref.q) and list(msg.velocity) == list(ref.dq)
 
 
 def test_sim_node_never_integrates_a_rejected_command():

@@ -60,3 +60,5 @@ torque_mixer:
     use_sim_time: true
 mcap_recorder:
   ros__parameters: {use_sim_time: true}
+bag_player:
+  ros__parameters: {use_sim_time: true}

@@ -2,14 +2,14 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 47594557700
+    nanoseconds: 64824349922
   starting_time:
-    nanoseconds_since_epoch: 1797269889050506310
-  message_count: 80014
+    nanoseconds_since_epoch: 1797278548916105697
+  message_count: 80274
   topics_with_message_count:
     - topic_metadata:
-        name: /force_controller/state
-        type: sensor_msgs/msg/JointState
+        name: /clock
+        type: rosgraph_msgs/msg/Clock
         serialization_format: cdr
         offered_qos_profiles:
           - history: unknown
@@ -27,11 +27,11 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+        type_description_hash: RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
       message_count: 10000
     - topic_metadata:
-        name: /force_controller/torque
-        type: sensor_msgs/msg/JointState
+        name: /diagnostics
+        type: diagnostic_msgs/msg/DiagnosticArray
         serialization_format: cdr
         offered_qos_profiles:
           - history: unknown
@@ -49,8 +49,23 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-      message_count: 10000
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: volatile
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
+      message_count: 259
     - topic_metadata:
         name: /ft_sensor/wrench
         type: geometry_msgs/msg/WrenchStamped
@@ -160,6 +175,13 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_043e627780fcad87a22d225bc2a037361dba713fca6a6b9f4b869a5aa0393204
+      message_count: 0
+    - topic_metadata:
+        name: /position_controller/torque
+        type: sensor_msgs/msg/JointState
+        serialization_format: cdr
+        offered_qos_profiles:
           - history: unknown
             depth: 0
             reliability: reliable
@@ -175,8 +197,8 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_043e627780fcad87a22d225bc2a037361dba713fca6a6b9f4b869a5aa0393204
-      message_count: 0
+        type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+      message_count: 10000
     - topic_metadata:
         name: /rosout
         type: rcl_interfaces/msg/Log
@@ -242,26 +264,11 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-          - history: unknown
-            depth: 0
-            reliability: reliable
-            durability: transient_local
-            deadline:
-              sec: 9223372036
-              nsec: 854775807
-            lifespan:
-              sec: 10
-              nsec: 0
-            liveliness: automatic
-            liveliness_lease_duration:
-              sec: 9223372036
-              nsec: 854775807
-            avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_e28ce254ca8abc06abf92773b74602cdbf116ed34fbaf294fb9f81da9f318eac
-      message_count: 14
+      message_count: 15
     - topic_metadata:
-        name: /clock
-        type: rosgraph_msgs/msg/Clock
+        name: /force_controller/state
+        type: sensor_msgs/msg/JointState
         serialization_format: cdr
         offered_qos_profiles:
           - history: unknown
@@ -279,7 +286,29 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
+        type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+      message_count: 10000
+    - topic_metadata:
+        name: /force_controller/torque
+        type: sensor_msgs/msg/JointState
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: volatile
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
       message_count: 10000
     - topic_metadata:
         name: /ee_pose
@@ -325,28 +354,6 @@ rosbag2_bagfile_information:
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
       message_count: 10000
-    - topic_metadata:
-        name: /position_controller/torque
-        type: sensor_msgs/msg/JointState
-        serialization_format: cdr
-        offered_qos_profiles:
-          - history: unknown
-            depth: 0
-            reliability: reliable
-            durability: volatile
-            deadline:
-              sec: 9223372036
-              nsec: 854775807
-            lifespan:
-              sec: 9223372036
-              nsec: 854775807
-            liveliness: automatic
-            liveliness_lease_duration:
-              sec: 9223372036
-              nsec: 854775807
-            avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-      message_count: 10000
   compression_format: ""
   compression_mode: ""
   relative_file_paths:
@@ -354,9 +361,9 @@ rosbag2_bagfile_information:
   files:
     - path: paper_rbfln_hji_0.mcap
       starting_time:
-        nanoseconds_since_epoch: 1797269889050506310
+        nanoseconds_since_epoch: 1797278548916105697
       duration:
-        nanoseconds: 47594557700
-      message_count: 80014
+        nanoseconds: 64824349922
+      message_count: 80274
   custom_data: ~
   ros_distro: jazzy
