@@ -67,7 +67,11 @@ setup(
         "matplotlib>=3.8,<4",
         "pyyaml>=6",
     ],
-    extras_require={"test": ["pytest>=8", "mcap-ros2-support==0.6.0", "hypothesis>=6"]},
+    extras_require={
+        # `hfc sweep --scheduler ADDRESS` runs on a Dask distributed cluster; local sweeps need nothing more.
+        "dask": ["dask[distributed]==2026.11.0"],
+        "test": ["pytest>=8", "mcap-ros2-support==0.6.0", "hypothesis>=6", "dask[distributed]==2026.11.0"],
+    },
     zip_safe=True,
     maintainer="hybrid_force_control developers",
     maintainer_email="dev@hybrid-force-control.org",

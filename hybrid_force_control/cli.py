@@ -15,7 +15,7 @@ from hybrid_force_control.analysis import force_loop_poles, normal_mass
 from hybrid_force_control.config import load_scenario, parse_overrides, scenario_parameters, write_parameter_file
 from hybrid_force_control.engine import Scenario, run, signals
 from hybrid_force_control.metrics import compute
-from hybrid_force_control import bagtools, play, replay, report
+from hybrid_force_control import bagtools, play, replay, report, sweep
 from hybrid_force_control.composed import DEFAULT_EXECUTOR, EXECUTORS, run_composed
 from hybrid_force_control.graph import run_graph
 from hybrid_force_control.params import ConfigError
@@ -217,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_parser(sub)
     play.add_parser(sub)
     bagtools.add_parser(sub)
+    sweep.add_parser(sub)
     return parser
 
 
