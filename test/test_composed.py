@@ -1,0 +1,108 @@
+"""Composed mode (`hfc run --composed`): every node in one process on one executor, on an isolated domain.
+
+The lockstep run must give the same bag as the offline engine, message for message, with
+either executor, and keep the separate-process graph's parameter handling and bag layout.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+
+import pytest
+import yaml
+
+from hybrid_force_control import messages as m
+from hybrid_force_control.bag import BagReader, decode
+from hybrid_force_control.composed import EXECUTORS, LOG_FILE
+from hybrid_force_control.config import read_parameter_file
+from hybrid_force_control.graph import ros_environment
+from test_graph import GRAPH_TOPICS, HFC, PAPER, by_topic, hfc
+
+pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
+
+DURATION = "1.0"  # s of sim time: 1000 lockstep steps
+STEPS = 1000
+# A per-node override on a gain that shapes the closed loop: had it not reached the position
+# controller, the bag would differ from the offline engine's, which applies it too.
+OVERRIDE = ["--set", "position_controller.kv=[140.0, 140.0]"]
+
+
+@pytest.fixture(scope="module")
+def offline(tmp_path_factory) -> dict:
+    """The offline engine's bag and metrics for the paper RBFLN-HJI run with the override."""
+    bag = tmp_path_factory.mktemp("composed") / "offline"
+    r = hfc("run", str(PAPER["rbfln_hji"]), "--offline", "--duration", DURATION, *OVERRIDE, "--bag", str(bag), "--json")
+    assert r.returncode == 0, r.stderr
+    return {"bag": bag, "metrics": json.loads(r.stdout), "messages": by_topic(bag)}
+
+
+@pytest.mark.parametrize("executor", EXECUTORS)
+def test_composed_lockstep_bag_equals_offline_bag(tmp_path, offline, executor):
+    """One process, one executor: every graph topic's messages equal the offline engine's, bit for bit,
+    and the bag directory is laid out as a graph run's (metadata, scenario.yaml, logs beside it)."""
+    bag = tmp_path / f"composed_{executor}"
+    r = hfc("run", str(PAPER["rbfln_hji"]), "--composed", "--executor", executor, "--duration", DURATION, *OVERRIDE, "--bag", str(bag), "--json")
+    assert r.returncode == 0, r.stderr
+    assert f"composed lockstep run ({executor} executor" in r.stderr
+    got = by_topic(bag)
+    for topic, expected in offline["messages"].items():
+        assert len(got[topic]) == len(expected) == STEPS, topic
+        mismatch = [i for i, (a, b) in enumerate(zip(got[topic], expected)) if a != b]
+        assert mismatch == [], f"{executor} {topic}: first differing sample {mismatch[:1]}"
+    assert [m.stamp_ns(s) for s in got[m.TOPIC_JOINT_STATES]] == [k * 1_000_000 for k in range(STEPS)]
+    assert json.loads(r.stdout) == offline["metrics"]
+    # Like the graph's recorder: rosout, parameter events and diagnostics are in the bag too.
+    assert set(GRAPH_TOPICS) | {"/rosout", "/parameter_events", "/diagnostics"} <= set(got)
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    assert {t: counts[t] for t in GRAPH_TOPICS} == {t: STEPS for t in GRAPH_TOPICS}
+    scenario = read_parameter_file(bag / "scenario.yaml")
+    assert scenario["position_controller"]["kv"] == [140.0, 140.0] and scenario["sim_node"]["duration"] == 1.0
+    log = (tmp_path / f"composed_{executor}.logs" / LOG_FILE).read_text()
+    for node in ("sim_node", "mcap_recorder"):
+        assert f"[{node}]" in log
+    assert "run complete: 1000 steps" in log
+
+
+def test_composed_without_a_bag_runs_no_recorder():
+    """Without --bag nothing is recorded; the run reports its steps and its speed."""
+    r = hfc("run", str(PAPER["pd"]), "--composed", "--duration", "0.5", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["steps"] == 500 and out["steps_per_s"] > 0
+    assert "no bag" in r.stderr
+
+
+def test_composed_refuses_offline_and_a_bad_override():
+    """--composed with --offline is refused; an unknown parameter is refused in one line with status 2, as the graph does."""
+    r = hfc("run", str(PAPER["pd"]), "--composed", "--offline")
+    assert r.returncode == 2 and "exclude each other" in r.stderr
+    r = hfc("run", str(PAPER["pd"]), "--composed", "--set", "torque_mixer.no_such_gain=1.0")
+    assert r.returncode == 2 and "no_such_gain" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_sigint_ends_the_run_and_leaves_a_readable_bag(tmp_path):
+    """SIGINT mid-run: the sim stops, the recorder finalizes the bag, hfc exits 130 as for the graph."""
+    bag = tmp_path / "interrupted"
+    proc = subprocess.Popen([*HFC, "run", str(PAPER["pd"]), "--composed", "--bag", str(bag)], env=ros_environment(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        logs = tmp_path / "interrupted.logs"
+        end = time.monotonic() + 120
+        while not any("graph connected" in f.read_text() for f in logs.glob("*.log")):
+            assert time.monotonic() < end, "the graph did not start"
+            assert proc.poll() is None, proc.stderr.read()
+            time.sleep(0.1)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    states = [m.stamp_ns(decode(r)) for r in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]
+    assert 0 < len(states) < 10_000
+    assert states == [k * 1_000_000 for k in range(len(states))]
