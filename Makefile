@@ -29,7 +29,7 @@ reference-bags: $(STAMP)
 	$(VENV)/bin/hfc run config/paper_rbfln_hji.yaml --bag bags/reference/paper_rbfln_hji --overwrite
 
 bench: $(STAMP)
-	$(PY) benchmarks/offline_engine.py
+	$(PY) benchmarks/suite.py --update-readme
 
 clean:
 	rm -rf $(VENV) build *.egg-info

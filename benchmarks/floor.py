@@ -1,0 +1,237 @@
+"""Zero-compute lockstep floor: the stack's topology and message types with empty callbacks.
+
+A sim publishes /clock, /joint_states, /ft_sensor/wrench and /ee_pose for step k; a position
+responder answers /joint_states with a JointState torque on /position_controller/torque; a
+force responder answers with /force_controller/torque and /force_controller/state once it has
+both the state and the wrench of step k; a mixer pairs the two torques by stamp and publishes
+/joint_torque_command; the sim publishes step k+1 when the command of step k arrives. An
+optional recorder subscribes to all eight topics and drops what it takes. Nothing is computed:
+what is left is rclpy, serialisation and DDS, the floor that the stack's own rate is divided by.
+
+    floor.py run [--steps N] [--composed] [--executor single|events] [--recorder]   # prints JSON
+
+The nodes spin the executor the stack's nodes use (events: the EventsExecutor, always with a
+finite timeout); the recorder a SingleThreadedExecutor, like the stack's recorder.
+    floor.py role NAME [--steps N]                                                  # one process
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+ROLES = ("recorder", "position", "force", "mixer", "sim")
+WARMUP = 200  # steps before the clock starts
+
+
+def build(role: str, context, steps: int, done):
+    """The node of one role; the sim resolves `done` with its measured steps/s."""
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from hybrid_force_control import messages as m
+
+    node = Node(f"floor_{role}", context=context)
+    qos = m.QOS
+    names = ["joint1", "joint2"]
+
+    def torque_of(stamp) -> JointState:
+        msg = JointState()
+        msg.header.stamp = stamp
+        msg.name = names
+        msg.effort = [0.0, 0.0]
+        return msg
+
+    if role == "position":
+        pub = node.create_publisher(JointState, m.TOPIC_TAU_P, qos)
+        node.create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda msg: pub.publish(torque_of(msg.header.stamp)), qos)
+    elif role == "force":
+        pub = node.create_publisher(JointState, m.TOPIC_TAU_F, qos)
+        state_pub = node.create_publisher(JointState, m.TOPIC_FORCE_STATE, qos)
+        pending: dict = {}
+
+        def take(kind: str, msg) -> None:
+            key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+            pending.setdefault(key, set()).add(kind)
+            if len(pending[key]) == 2:
+                del pending[key]
+                pub.publish(torque_of(msg.header.stamp))
+                state = JointState()
+                state.header.stamp = msg.header.stamp
+                state.name = list(m.STATE_NAMES)
+                state.position = [0.0] * len(m.STATE_NAMES)
+                state_pub.publish(state)
+
+        node.create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda msg: take("q", msg), qos)
+        node.create_subscription(WrenchStamped, m.TOPIC_WRENCH, lambda msg: take("f", msg), qos)
+    elif role == "mixer":
+        pub = node.create_publisher(JointState, m.TOPIC_COMMAND, qos)
+        halves: dict = {}
+
+        def pair(msg) -> None:
+            key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+            if halves.pop(key, None) is None:
+                halves[key] = msg
+            else:
+                pub.publish(torque_of(msg.header.stamp))
+
+        node.create_subscription(JointState, m.TOPIC_TAU_P, pair, qos)
+        node.create_subscription(JointState, m.TOPIC_TAU_F, pair, qos)
+    elif role == "recorder":
+        for topic, kind in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState), (m.TOPIC_WRENCH, WrenchStamped),
+                            (m.TOPIC_EE_POSE, PoseStamped), (m.TOPIC_TAU_P, JointState), (m.TOPIC_TAU_F, JointState),
+                            (m.TOPIC_FORCE_STATE, JointState), (m.TOPIC_COMMAND, JointState)):
+            node.create_subscription(kind, topic, lambda _msg: None, qos, raw=True)
+    elif role == "sim":
+        pubs = {t: node.create_publisher(k, t, qos) for t, k in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState),
+                                                                  (m.TOPIC_WRENCH, WrenchStamped), (m.TOPIC_EE_POSE, PoseStamped))}
+        state = {"k": 0, "t0": None}
+
+        def publish(k: int) -> None:
+            stamp = m.to_time(k * 1_000_000)
+            pubs[m.TOPIC_CLOCK].publish(m.clock(k * 1_000_000))
+            js = JointState()
+            js.header.stamp = stamp
+            js.name = names
+            js.position, js.velocity, js.effort = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
+            pubs[m.TOPIC_JOINT_STATES].publish(js)
+            w = WrenchStamped()
+            w.header.stamp = stamp
+            pubs[m.TOPIC_WRENCH].publish(w)
+            p = PoseStamped()
+            p.header.stamp = stamp
+            pubs[m.TOPIC_EE_POSE].publish(p)
+
+        def command(msg) -> None:
+            k = state["k"] + 1
+            if m.stamp_ns(msg) != state["k"] * 1_000_000:
+                return
+            state["k"] = k
+            if k == WARMUP:
+                state["t0"] = time.perf_counter()
+            if k == WARMUP + steps:
+                done.set_result(steps / (time.perf_counter() - state["t0"]))
+                return
+            publish(k)
+
+        node.create_subscription(JointState, m.TOPIC_COMMAND, command, qos)
+        seen = {"k": -1}
+
+        def resend() -> None:  # a step lost while discovery settles is published again
+            if state["t0"] is None and seen["k"] == state["k"]:
+                publish(state["k"])
+            seen["k"] = state["k"]
+
+        node.create_timer(0.5, resend)
+        node.publish_first = lambda: publish(0)  # type: ignore[attr-defined]
+        node.pubs = pubs  # type: ignore[attr-defined]
+    return node
+
+
+def subscribers_ready(sim, expected: int) -> bool:
+    from hybrid_force_control import messages as m
+
+    return all(sim.pubs[t].get_subscription_count() >= n for t, n in ((m.TOPIC_JOINT_STATES, expected), (m.TOPIC_WRENCH, 1 + (expected - 2))))
+
+
+def executor_of(name: str, context):
+    if name == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor(context=context)
+
+
+def spin(roles: list[str], executor: str, steps: int, recorder: bool) -> float | None:
+    """Run the roles in this process until the sim (if here) finishes; its steps/s, or None."""
+    import rclpy
+    from rclpy.task import Future
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        done = Future()
+        nodes = {r: build(r, context, steps, done) for r in roles}
+        ex = executor_of(executor, context)
+        for n in nodes.values():
+            ex.add_node(n)
+        if "sim" in nodes:
+            sim = nodes["sim"]
+            expected = 2 + (1 if recorder else 0)  # /joint_states readers: position, force (+ recorder)
+            deadline = time.monotonic() + 30.0
+            while not subscribers_ready(sim, expected) or sim.count_publishers("/joint_torque_command") < 1:
+                ex.spin_once(timeout_sec=0.05)
+                if time.monotonic() > deadline:
+                    raise RuntimeError("floor graph did not connect within 30 s")
+            end = time.monotonic() + 0.3
+            while time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.05)
+            sim.publish_first()
+            while not done.done():  # finite timeouts: see hybrid_force_control.ros_params.spin_until
+                ex.spin_until_future_complete(done, timeout_sec=3600.0)
+            return done.result()
+        while context.ok():
+            ex.spin_until_future_complete(Future(), timeout_sec=3600.0)
+        return None
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def run(steps: int, composed: bool, executor: str, recorder: bool) -> float:
+    """Steps per second of the floor graph: one process per node, or all in this one."""
+    roles = [r for r in ROLES if recorder or r != "recorder"]
+    if composed:
+        return spin(roles, executor, steps, recorder)
+    env = dict(os.environ)
+    # The stack's recorder spins a SingleThreadedExecutor whatever the nodes use; so does the floor's.
+    procs = [subprocess.Popen([sys.executable, __file__, "role", r, "--executor", "single" if r == "recorder" else executor], env=env)
+             for r in roles if r != "sim"]
+    try:
+        out = subprocess.run([sys.executable, __file__, "role", "sim", "--steps", str(steps), "--executor", executor,
+                              *(["--recorder"] if recorder else [])], env=env, capture_output=True, text=True, timeout=600, check=True)
+        return float(out.stdout.strip().splitlines()[-1])
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run")
+    r.add_argument("--steps", type=int, default=3000)
+    r.add_argument("--composed", action="store_true")
+    r.add_argument("--executor", choices=("single", "events"), default="single")
+    r.add_argument("--recorder", action="store_true")
+    one = sub.add_parser("role")
+    one.add_argument("role", choices=ROLES)
+    one.add_argument("--steps", type=int, default=3000)
+    one.add_argument("--executor", choices=("single", "events"), default="single")
+    one.add_argument("--recorder", action="store_true")
+    args = parser.parse_args(argv)
+    if args.cmd == "run":
+        print(json.dumps({"steps_per_s": run(args.steps, args.composed, args.executor, args.recorder)}))
+        return 0
+    try:
+        rate = spin([args.role], args.executor, args.steps, args.recorder)
+    except KeyboardInterrupt:
+        return 0
+    if rate is not None:
+        print(rate)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,258 @@
+"""The stack's speed against its own floors, every figure measured in this one run (`make bench`).
+
+Prints a Markdown table (and writes benchmarks/results.json); with --update-readme it also
+replaces the README's benchmark block. Nothing here asserts a time: the machines are shared,
+so each figure comes with the floor or reference measured beside it.
+
+1. offline engine: the 10 s paper scenarios as a multiple of real time; one step against one
+   Python float multiply-add (the interpreter's own unit of cost).
+2. batched engine: N runs of the paper RBFLN-HJI scenario with varied plants, over every core.
+3. lockstep over DDS, one process per node, with the recorder: steps/s, and the zero-compute
+   floor (benchmarks/floor.py, same topology and message types) measured right after it.
+4. composed (`hfc run --composed`): the same in one process, and the floor in one process.
+5. real time at 1 kHz: cycle jitter, command age and deadline misses, as the sim reports them.
+6. recorder: the highest lossless rate into MCAP of the rates tried, against the graph's need.
+7. memory: peak RSS of every node process of the lockstep run.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import timeit
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+HFC = str(VENV_BIN / "hfc")
+README = ROOT / "README.md"
+BLOCK = re.compile(r"(<!-- benchmark: make bench -->\n)(.*?)(<!-- end benchmark -->)", re.S)
+PAPER = ROOT / "config" / "paper_rbfln_hji.yaml"
+PD = ROOT / "config" / "paper_pd.yaml"
+NODES = ("sim_node", "position_controller", "force_controller", "torque_mixer", "mcap_recorder")
+TOPICS_PER_STEP = 8  # /clock, /joint_states, wrench, pose, two torques, force state, command
+
+
+def machine() -> str:
+    cpu = "unknown cpu"
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}, {platform.system()} {platform.release()}"
+
+
+def float_op_s() -> float:
+    """Median time of one `a * b + c` on Python floats in a loop, s."""
+    t = timeit.repeat("x = a * b + c", setup="a, b, c = 1.1, 2.2, 3.3", number=1_000_000, repeat=5)
+    return statistics.median(t) / 1_000_000
+
+
+def offline(repeat: int) -> list[dict]:
+    from hybrid_force_control.config import load_scenario
+    from hybrid_force_control.engine import run
+
+    rows = []
+    op = float_op_s()
+    for path in (PAPER, PD):
+        scenario = load_scenario(path)
+        walls = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            run(scenario)
+            walls.append(time.perf_counter() - t0)
+        wall = statistics.median(walls)
+        step = wall / scenario.sim.steps
+        rows.append({"scenario": path.name, "wall_s": wall, "x_real_time": scenario.sim.duration / wall,
+                     "step_us": step * 1e6, "step_in_float_ops": step / op})
+    return rows
+
+
+def batched(n: int) -> dict:
+    from hybrid_force_control import sweep
+    from hybrid_force_control.config import load_scenario
+
+    base = load_scenario(PAPER)
+    workers = os.cpu_count() or 1
+    t0 = time.perf_counter()
+    results = sweep.run_sweep({"paper_rbfln_hji": base}, sweep.Ranges(), n, 0, -(-n // workers), workers=workers)
+    wall = time.perf_counter() - t0
+    rows = results["paper_rbfln_hji"]
+    return {"runs": n, "workers": workers, "wall_s": wall, "runs_per_s": n / wall,
+            "x_real_time_total": n * base.sim.duration / wall, "converged": sum(r["converged"] for r in rows)}
+
+
+def steps_per_s(log: Path) -> float:
+    m = re.search(r"run complete: (\d+) steps, t = [\d.]+ s, in ([\d.]+) s wall", log.read_text())
+    if not m:
+        raise RuntimeError(f"no 'run complete' line in {log}")
+    return int(m[1]) / float(m[2])
+
+
+def rss_of_nodes() -> dict[str, int]:
+    """kB of resident memory of each node process now running, by node name."""
+    out = {}
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            status = Path(f"/proc/{pid}/status").read_text()
+        except OSError:
+            continue
+        for name in NODES:
+            if any(arg.endswith(f"lib/hybrid_force_control/{name}".encode()) for arg in cmd[:2]):
+                kb = int(re.search(r"VmRSS:\s+(\d+)", status)[1]) if "VmRSS" in status else 0
+                out[name] = max(out.get(name, 0), kb)
+    return out
+
+
+def graph(tmp: Path, duration: float) -> dict:
+    bag = tmp / "graph"
+    proc = subprocess.Popen([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json"], stdout=subprocess.PIPE, text=True)
+    peak: dict[str, int] = {}
+    while proc.poll() is None:
+        for name, kb in rss_of_nodes().items():
+            peak[name] = max(peak.get(name, 0), kb)
+        time.sleep(0.2)
+    if proc.returncode != 0:
+        raise RuntimeError("hfc run failed")
+    rate = steps_per_s(bag.with_name("graph.logs") / "sim_node.log")
+    floor = floor_rate(composed=False, executor="single")
+    return {"steps_per_s": rate, "floor_steps_per_s": floor, "ratio": rate / floor, "rss_kB": peak}
+
+
+def composed(tmp: Path, duration: float) -> dict:
+    bag = tmp / "composed"
+    subprocess.run([HFC, "run", str(PAPER), "--composed", "--bag", str(bag), "--duration", str(duration), "--json"], check=True, stdout=subprocess.DEVNULL)
+    rate = steps_per_s(bag.with_name("composed.logs") / "composed.log")
+    floor = floor_rate(composed=True, executor="events")
+    return {"steps_per_s": rate, "floor_steps_per_s": floor, "ratio": rate / floor}
+
+
+def floor_rate(composed: bool, executor: str) -> float:
+    args = [sys.executable, str(ROOT / "benchmarks" / "floor.py"), "run", "--steps", "3000", "--recorder", "--executor", executor]
+    out = subprocess.run(args + (["--composed"] if composed else []), check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])["steps_per_s"]
+
+
+def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
+    bag = tmp / ("rt_composed" if composed_mode else "rt_graph")
+    args = [HFC, "run", str(PAPER), "--mode", "realtime", "--bag", str(bag), "--duration", str(duration), "--json",
+            "--set", "torque_mixer.partner_timeout=0.002"]
+    proc = subprocess.run(args + (["--composed"] if composed_mode else []), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    log = bag.with_name(bag.name + ".logs") / ("composed.log" if composed_mode else "sim_node.log")
+    text = log.read_text() if log.exists() else proc.stderr
+    m = re.search(r"deadline misses: (\d+) of (\d+) periods; command age p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms; "
+                  r"cycle jitter p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms", text)
+    diverged = "diverged" in text
+    if not m:
+        return {"completed": False, "diverged": diverged, "note": (text.strip().splitlines() or ["no output"])[-1][:200]}
+    misses, periods = int(m[1]), int(m[2])
+    return {"completed": True, "diverged": diverged, "periods": periods, "miss_pct": 100.0 * misses / max(periods, 1),
+            "age_ms": [float(m[3]), float(m[4]), float(m[5])], "jitter_ms": [float(m[6]), float(m[7]), float(m[8])]}
+
+
+def recorder(tmp: Path, rates: list[int], seconds: float) -> dict:
+    """The highest of `rates` (messages/s of JointState) that the recorder takes without a loss."""
+    script = ROOT / "benchmarks" / "flood.py"
+    best, tried = 0, []
+    for rate in rates:
+        out = subprocess.run([sys.executable, str(script), "--rate", str(rate), "--seconds", str(seconds), "--bag", str(tmp / f"flood_{rate}")],
+                             capture_output=True, text=True, timeout=300)
+        result = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else {"sent": 0, "recorded": 0, "achieved": 0}
+        tried.append({"rate": rate, **result})
+        if result["sent"] and result["recorded"] == result["sent"]:
+            best = max(best, int(result["achieved"]))
+        else:
+            break
+    return {"lossless_msgs_per_s": best, "tried": tried}
+
+
+def table(r: dict) -> str:
+    off = r["offline"]
+    lines = [
+        f"Machine: {r['machine']}; load average at the start {r['load_start']}, at the end {r['load_end']}.",
+        "",
+        "| benchmark | figure | against | ratio | goal |",
+        "|---|---|---|---:|---|",
+    ]
+    for row in off:
+        lines.append(f"| offline engine, {row['scenario']} (10 s) | {row['wall_s']:.3f} s, {row['step_us']:.1f} µs/step | real time | "
+                     f"{row['x_real_time']:.1f}× | ≥ 50× |")
+        lines.append(f"| offline step, {row['scenario']} | {row['step_us']:.1f} µs | one float `a*b+c` | {row['step_in_float_ops']:.0f} | |")
+    b = r["batched"]
+    lines.append(f"| batched engine, {b['runs']} runs × 10 s, {b['workers']} processes | {b['wall_s']:.1f} s | 10 s | "
+                 f"{b['wall_s'] / 10.0:.2f} of the goal | ≤ 10 s |")
+    g = r["graph"]
+    lines.append(f"| lockstep, 5 processes + recorder | {g['steps_per_s']:.0f} steps/s | floor {g['floor_steps_per_s']:.0f} steps/s | "
+                 f"{g['ratio']:.2f} | ≥ 0.8; ≥ 1000 steps/s |")
+    c = r["composed"]
+    lines.append(f"| composed, one process + recorder | {c['steps_per_s']:.0f} steps/s | floor {c['floor_steps_per_s']:.0f} steps/s | "
+                 f"{c['ratio']:.2f} | ≥ 3000 steps/s |")
+    for key, label in (("realtime_composed", "real time 1 kHz, composed"), ("realtime_graph", "real time 1 kHz, processes")):
+        rt = r[key]
+        if rt["completed"]:
+            lines.append(f"| {label} | jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in rt['jitter_ms'])} ms; command age "
+                         f"p50/p99 {rt['age_ms'][0]:.0f}/{rt['age_ms'][1]:.0f} ms{'; diverged' if rt['diverged'] else ''} | misses | "
+                         f"{rt['miss_pct']:.2f} % | p99 jitter < 0.5 ms, misses < 0.1 % |")
+        else:
+            lines.append(f"| {label} | did not complete{' (diverged)' if rt['diverged'] else ''} | | | p99 jitter < 0.5 ms |")
+    rec = r["recorder"]
+    need = g["steps_per_s"] * TOPICS_PER_STEP
+    lines.append(f"| recorder, lossless into MCAP | {rec['lossless_msgs_per_s']:.0f} msg/s | graph's need {need:.0f} msg/s | "
+                 f"{rec['lossless_msgs_per_s'] / need:.1f} | ≥ 10 |")
+    rss = g["rss_kB"]
+    lines.append("| memory, peak RSS per node | " + ", ".join(f"{n} {rss.get(n, 0) / 1024:.0f} MB" for n in NODES) + " | | | |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="shorter runs (2 s graph runs, 200 batched runs)")
+    parser.add_argument("--update-readme", action="store_true", help="replace the README's benchmark block with this run's table")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    duration = 2.0 if args.quick else 10.0
+    r: dict = {"machine": machine(), "load_start": ", ".join(f"{v:.2f}" for v in os.getloadavg())}
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        steps = [
+            ("offline", lambda: offline(1 if args.quick else 3)),
+            ("batched", lambda: batched(200 if args.quick else 1000)),
+            ("graph", lambda: graph(tmp, duration)),
+            ("composed", lambda: composed(tmp, duration)),
+            ("realtime_composed", lambda: realtime(tmp, min(duration, 5.0), True)),
+            ("realtime_graph", lambda: realtime(tmp, min(duration, 5.0), False)),
+            ("recorder", lambda: recorder(tmp, [5000, 10000, 20000, 40000, 80000], 2.0)),
+        ]
+        for i, (name, fn) in enumerate(steps, 1):
+            print(f"[{i}/{len(steps)}] {name} ...", file=sys.stderr, flush=True)
+            t0 = time.perf_counter()
+            r[name] = fn()
+            print(f"[{i}/{len(steps)}] {name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    r["load_end"] = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    (ROOT / "benchmarks" / "results.json").write_text(json.dumps(r, indent=2) + "\n")
+    text = table(r)
+    print(text)
+    if args.update_readme:
+        readme = README.read_text()
+        if not BLOCK.search(readme):
+            print("README.md has no <!-- benchmark: make bench --> block", file=sys.stderr)
+            return 1
+        README.write_text(BLOCK.sub(lambda m: m.group(1) + text + m.group(3), readme))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
