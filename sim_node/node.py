@@ -51,6 +51,7 @@ SETTLE_S = 0.3  # s, after the graph reports every endpoint, for the last matche
 WATCHDOG = "watchdog"
 
 ACK_TIMEOUT_S = 10.0  # s, for the subscribers to acknowledge the last states before the sim exits
+ACK_POLL_S = 0.01  # s, how often the sim checks for those acknowledgements
 
 
 class SimNode(Node):
@@ -204,7 +205,7 @@ class SimNode(Node):
         self.advance(tau)
 
     def lockstep_watchdog(self) -> None:
-        if self.done.done():
+        if self.done.done() or not self.running:
             return
         now = time.monotonic()
         if now - self.step_published_at >= self.node_params.lockstep_timeout:
@@ -218,7 +219,7 @@ class SimNode(Node):
             self.publish_state(again=True)
 
     def tick(self) -> None:
-        if self.done.done():
+        if self.done.done() or not self.running:
             return
         now = self.steady.now().nanoseconds
         if self.last_tick_ns is not None:
@@ -241,6 +242,7 @@ class SimNode(Node):
         self.advance(tau)
 
     def finish(self) -> None:
+        self.running = False  # the run is over: no more steps, resends or watchdog steps
         log = self.get_logger()
         wall = time.monotonic() - self.first_state_at if self.first_state_at is not None else 0.0
         rate = f", {self.sim.k / wall:.0f} steps/s" if wall > 0.0 else ""
@@ -263,11 +265,21 @@ class SimNode(Node):
         self.diag.publish()
         if self.node_params.stop_at_end:
             # Exiting drops whatever DDS has not delivered yet: let every reader (the recorder's
-            # too, which may lag behind a fast graph) acknowledge the last states first.
-            for pub in self.pubs.values():
-                if not pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S)):
-                    log.warn(f"{pub.topic_name}: not every subscriber acknowledged the last messages within {ACK_TIMEOUT_S} s")
-            self.done.set_result(0)
+            # too, which may lag behind a fast graph) acknowledge the last states first. Polled
+            # from a timer, so that readers in this process (composed mode) keep being served.
+            deadline = time.monotonic() + ACK_TIMEOUT_S
+
+            def exit_when_acked() -> None:
+                pending = [pub.topic_name for pub in self.pubs.values() if not pub.wait_for_all_acked(Duration(seconds=0))]
+                if pending and time.monotonic() < deadline:
+                    return
+                if pending:
+                    log.warn(f"not every subscriber acknowledged the last messages within {ACK_TIMEOUT_S} s: {', '.join(pending)}")
+                self.ack_timer.cancel()
+                if not self.done.done():
+                    self.done.set_result(0)
+
+            self.ack_timer = self.create_timer(ACK_POLL_S, exit_when_acked, clock=self.steady)
 
 
 def main(args=None) -> int:
