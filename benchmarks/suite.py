@@ -128,7 +128,7 @@ def graph(tmp: Path, duration: float) -> dict:
     if proc.returncode != 0:
         raise RuntimeError("hfc run failed")
     rate = steps_per_s(bag.with_name("graph.logs") / "sim_node.log")
-    floor = floor_rate(composed=False, executor="single")
+    floor = floor_rate(composed=False, executor="events")  # the executor the nodes spin (ros_params.spin_until)
     return {"steps_per_s": rate, "floor_steps_per_s": floor, "ratio": rate / floor, "rss_kB": peak}
 
 
