@@ -66,10 +66,18 @@ class BatchRbfln:
         self.added = np.zeros(lanes, dtype=np.int64)
         self.pruned = np.zeros(lanes, dtype=np.int64)
         self.used = 0  # slots [0, used) may be active in some lane; the rest are free everywhere
+        self._scale_centres()
 
     def configure(self, ran: RanParams) -> None:
         self.ran = ran
         self.scale = np.asarray(ran.input_scale, dtype=float)
+        if hasattr(self, "centres"):
+            self._scale_centres()
+
+    def _scale_centres(self) -> None:
+        """The scaled centres sC and |sC|^2 that features() uses, from centres and scale."""
+        self.sc = self.centres * self.scale
+        self.cc = np.einsum("lki,lki->lk", self.sc, self.sc)
 
     @property
     def n_units(self) -> np.ndarray:
@@ -80,19 +88,26 @@ class BatchRbfln:
         return max(r.delta_min, r.delta_max * float(np.exp(-t / r.delta_tau)))
 
     def features(self, X: tuple) -> tuple[np.ndarray, np.ndarray]:
-        """(phi (lanes, used), nearest (lanes,)): see Rbfln.features."""
+        """(phi (lanes, used), nearest (lanes,)): see Rbfln.features.
+
+        The scaled squared distance is expanded, |sX|^2 - 2 sX.sC + |sC|^2, which needs no
+        (lanes, units, inputs) temporary: the distances differ from Rbfln's direct sum by
+        rounding only (relative 1e-16 of |sX|^2), far below every RAN threshold.
+        """
         u = self.used
+        lanes = self.W.shape[0]
         if u == 0:
-            return np.zeros((self.W.shape[0], 0)), np.full(self.W.shape[0], np.inf)
-        diff = np.stack(X, axis=-1)[:, None, :] - self.centres[:, :u]
-        diff *= self.scale
-        d2 = np.einsum("lki,lki->lk", diff, diff)
+            return np.zeros((lanes, 0)), np.full(lanes, np.inf)
+        sX = np.stack(X, axis=-1) * self.scale
+        d2 = np.einsum("li,lki->lk", sX, self.sc[:, :u])
+        d2 *= -2.0
+        d2 += np.einsum("li,li->l", sX, sX)[:, None]
+        d2 += self.cc[:, :u]
+        np.maximum(d2, 0.0, out=d2)
         active = self.active[:, :u]
         w = self.widths[:, :u]
-        phi = np.exp(-d2 / (w * w))
-        phi[~active] = 0.0
-        d2[~active] = np.inf
-        return phi, np.sqrt(d2.min(axis=1))
+        phi = np.exp(-d2 / (w * w)) * active
+        return phi, np.sqrt(np.where(active, d2, np.inf).min(axis=1))
 
     def output(self, phi: np.ndarray, X: tuple) -> np.ndarray:
         V = self.V
@@ -121,6 +136,8 @@ class BatchRbfln:
         lanes = np.flatnonzero(add)
         slots = np.argmax(free[lanes], axis=1)
         self.centres[lanes, slots] = np.stack(X, axis=-1)[lanes]
+        self.sc[lanes, slots] = self.centres[lanes, slots] * self.scale
+        self.cc[lanes, slots] = np.einsum("li,li->l", self.sc[lanes, slots], self.sc[lanes, slots])
         d = nearest[lanes]
         self.widths[lanes, slots] = r.kappa * np.where(np.isfinite(d), d, delta)
         self.W[lanes, slots] = error[lanes]
@@ -140,7 +157,7 @@ class BatchRbfln:
         bound = self.ran.prune_threshold * contribution.max(axis=1, keepdims=True)
         on = active & np.asarray(enabled).reshape(-1, 1)
         idle = self.idle_steps[:, :u]
-        idle[:] = np.where(on, np.where(contribution <= bound, idle + 1, 0), idle)
+        np.copyto(idle, (idle + 1) * (contribution <= bound), where=on)
         drop = on & (idle >= self.ran.prune_window)
         if drop.any():
             active[drop] = False
