@@ -36,7 +36,7 @@ from hybrid_force_control.params import ConfigError
 # engine's message for message (test/test_composed.py). The SingleThreadedExecutor rebuilds its
 # wait set of every entity of the five nodes (parameter services, /clock subscriptions, timers)
 # at every wait, which in lockstep is nearly every callback; the EventsExecutor is woken per
-# event. The SingleThreadedExecutor also missed wake-ups (see _take_undelivered): once in the
+# event. The SingleThreadedExecutor also missed wake-ups (see McapRecorder.take_waiting): once in the
 # 10 s runs above a command sat unseen until the sim's resend_period (0.5 s) ran out.
 EXECUTORS = ("events", "single")
 DEFAULT_EXECUTOR = "events"
@@ -219,7 +219,7 @@ def run_composed(
             deadline = drain_from + DRAIN_LIMIT_S
             while time.monotonic() - max(recorder.last_message_at, drain_from) < DRAIN_QUIET_S and time.monotonic() < deadline:
                 spinner.spin_once(timeout_sec=0.02)
-            late = _take_undelivered(recorder)
+            late = recorder.take_waiting()
             if late:
                 counts = ", ".join(f"{topic}: {n}" for topic, n in late.items())
                 recorder.get_logger().warn(f"messages the executor was not woken for, taken directly: {counts}")
@@ -252,23 +252,6 @@ def run_composed(
         where = f"; see {logs / LOG_FILE}" if logs is not None else ""
         raise ConfigError(f"sim_node ended with status {result.returncodes['sim_node']}{where}")
     return result
-
-
-def _take_undelivered(recorder) -> dict[str, int]:
-    """Take from the recorder's subscriptions, past the executor, what is still waiting; {topic: count}.
-
-    With the SingleThreadedExecutor, a message now and then sits in a subscription without the
-    wait set reporting it, until the next message on that topic comes; after the sim's last
-    step no next one comes. Seen in 10 s composed runs here: 2 to 4 such messages at the end
-    of most, once the last /joint_torque_command (that bag then lacked the last step).
-    """
-    taken: dict[str, int] = {}
-    for topic, sub in recorder._recorded.items():
-        with sub.handle:
-            while (msg_info := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-                recorder._on_message(topic, msg_info[0], msg_info[1])
-                taken[topic] = taken.get(topic, 0) + 1
-    return taken
 
 
 class _Monitor:

@@ -124,6 +124,23 @@ class McapRecorder(Node):
         self.last_message_at = time.monotonic()
         self.writer.write(topic, data, time.time_ns(), info.get("source_timestamp") or None)
 
+    def take_waiting(self) -> dict[str, int]:
+        """Take, past the executor, every message waiting in the subscriptions; {topic: count}.
+
+        The SingleThreadedExecutor builds its wait set anew for each message it hands out, which
+        costs more than the message itself; after a wake-up this takes the whole backlog in one
+        go. It also takes what the wait set failed to report: a message now and then sits in a
+        subscription until the next one on that topic comes, and after the run's last step none
+        comes (seen in composed runs: 2 to 4 such messages at the end of most 10 s runs).
+        """
+        taken: dict[str, int] = {}
+        for topic, sub in self._recorded.items():
+            with sub.handle:
+                while (msg_info := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                    self._on_message(topic, msg_info[0], msg_info[1])
+                    taken[topic] = taken.get(topic, 0) + 1
+        return taken
+
     def _on_lost(self, topic: str, event: QoSMessageLostInfo) -> None:
         self.lost[topic] = self.lost.get(topic, 0) + event.total_count_change
 
@@ -157,9 +174,11 @@ def main(args: list[str] | None = None) -> int:
         executor.add_node(node)
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.05)
+            node.take_waiting()
         deadline = time.monotonic() + DRAIN_LIMIT_S
         while time.monotonic() - node.last_message_at < DRAIN_QUIET_S and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.02)
+            node.take_waiting()
     except (ConfigError, BagError) as exc:
         logger.error(str(exc))
         return 2

@@ -16,6 +16,7 @@ shows its fields; its frame_id says "controller/learning_law".
 from __future__ import annotations
 
 import math
+import struct
 from typing import Sequence
 
 import numpy as np
@@ -54,6 +55,16 @@ def stamp_ns(msg) -> int:
     """The header stamp of msg in integer nanoseconds."""
     s = msg.header.stamp
     return stamp_to_ns(s.sec, s.nanosec)
+
+
+def cdr_stamp_ns(data: bytes) -> int:
+    """header.stamp, ns, of a serialized message whose first field is a std_msgs/Header, read
+    straight from the CDR bytes (4-byte encapsulation, then int32 sec and uint32 nanosec) without
+    building the message: for subscriptions that need only the stamp. -1 for bytes too short."""
+    if len(data) < 12:
+        return -1
+    sec, nanosec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def clock(t_ns: int) -> Clock:

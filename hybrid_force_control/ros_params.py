@@ -17,12 +17,13 @@ from typing import Any, Callable, Sequence
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterUninitializedException
-from rclpy.clock import JumpThreshold
+from rclpy.clock import Clock, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.subscription import Subscription
 from rclpy.task import Future
 
 from hybrid_force_control.config import NODE_PARAMS, ROS_BUILTIN, build_node_config, node_parameter_names, read_parameter_file
@@ -136,6 +137,31 @@ def _all_names() -> frozenset[str]:
 
 
 SPIN_SLICE_S = 3600.0  # s; any finite timeout will do, see spin_until
+TAKE_WAITING_S = 0.1  # s between two looks for messages the executor was not woken for
+
+
+def take_waiting(node: Node) -> int:
+    """Hand every message waiting in node's subscriptions to its callback; returns how many.
+
+    rclpy 7.1.6's executors now and then leave a message in a subscription without waking up
+    for it (seen with both the SingleThreadedExecutor and the EventsExecutor: a controller that
+    never answered one state, a recorder that missed the last messages of a run). Lockstep
+    would stall on such a message; this look, a few times a second, takes it. The executor's
+    own event for a message taken here then finds the subscription empty and does nothing.
+    """
+    n = 0
+    for sub in list(node.subscriptions):
+        while True:
+            with sub.handle:
+                msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
+            if msg_info is None:
+                break
+            if sub._callback_type is Subscription.CallbackType.MessageOnly:
+                sub.callback(msg_info[0])
+            else:
+                sub.callback(*msg_info)
+            n += 1
+    return n
 
 
 def spin_until(node: Node, done: Future) -> None:
@@ -150,6 +176,7 @@ def spin_until(node: Node, done: Future) -> None:
     """
     executor = EventsExecutor(context=node.context)
     executor.add_node(node)
+    node.create_timer(TAKE_WAITING_S, lambda: take_waiting(node), clock=Clock(clock_type=ClockType.STEADY_TIME))
     try:
         while node.context.ok() and not done.done():
             executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE_S)

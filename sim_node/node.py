@@ -75,7 +75,8 @@ class SimNode(Node):
         # The watchdog watches the controllers' torques too, to say who is silent.
         self.answered: dict[str, int] = {"position_controller": -1, "force_controller": -1}
         for topic, who in ((m.TOPIC_TAU_P, "position_controller"), (m.TOPIC_TAU_F, "force_controller")):
-            self.create_subscription(JointState, topic, lambda msg, who=who: self.answered.__setitem__(who, m.stamp_ns(msg)), m.QOS)
+            # Only the stamp is needed: taken from the raw bytes, one message fewer to build per step.
+            self.create_subscription(JointState, topic, lambda data, who=who: self.answered.__setitem__(who, m.cdr_stamp_ns(data)), m.QOS, raw=True)
         self.latest: tuple[int, np.ndarray, float] | None = None  # realtime: (stamp, tau, monotonic s) of the newest command
         self.published_at = 0.0  # monotonic s of the last state publication (lockstep)
         self.step_published_at = 0.0  # monotonic s of the current step's first publication
