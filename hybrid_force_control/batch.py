@@ -21,7 +21,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from hybrid_force_control.engine import PROGRESS_EVERY, Scenario
+from hybrid_force_control.engine import PROGRESS_EVERY, ClosedLoop, Scenario
 from hybrid_force_control.force import ForceController
 from hybrid_force_control.lanes import VECTOR
 from hybrid_force_control.metrics import Signals, compute
@@ -29,7 +29,6 @@ from hybrid_force_control.mixer import Mixer
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.position import PositionController
 from hybrid_force_control.rbfln import N_INPUTS, RanParams
-from hybrid_force_control.timebase import ns_to_s
 from sim_node.simulator import Simulator
 
 
@@ -207,10 +206,10 @@ def run_batch(scenarios: Sequence[Scenario], progress: Callable[[int, int], None
     first = scenarios[0]
     lanes = len(scenarios)
     plant = SimpleNamespace(**{name: stack([getattr(s.plant, name) for s in scenarios]) for name in ("arm", "contact", "disturbance")})
-    sim = Simulator(plant, first.sim, VECTOR, lanes)
-    position = PositionController(first.position, VECTOR)
-    force = ForceController(first.force, first.force_arm, first.ran, VECTOR, BatchRbfln(first.ran, lanes))
-    mixer = Mixer(first.mixer, VECTOR)
+    loop = ClosedLoop(
+        Simulator(plant, first.sim, VECTOR, lanes), PositionController(first.position, VECTOR),
+        ForceController(first.force, first.force_arm, first.ran, VECTOR, BatchRbfln(first.ran, lanes)), Mixer(first.mixer, VECTOR),
+    )
     n = first.sim.steps
     f, x, y = (np.empty((n, lanes)) for _ in range(3))
     units = np.empty((n, lanes), dtype=np.int16)
@@ -218,17 +217,12 @@ def run_batch(scenarios: Sequence[Scenario], progress: Callable[[int, int], None
     peak = np.zeros((lanes, 2))
     with np.errstate(all="ignore"):  # a diverging lane turns NaN; the others go on
         for k in range(n):
-            m = sim.measure()
-            t = ns_to_s(m.t_ns)
-            tau_p = position.step(t, m.q, m.dq)
-            tau_f, fs = force.step(t, m.q, m.dq, m.f)
-            tau = mixer.step(t, tau_p, tau_f)
+            m, t, _, _, tau, fs = loop.step()
             f[k], x[k], y[k] = m.f[0], m.r[0], m.r[1]
             units[k] = fs.n_units
-            y_d[k] = position.desired(t)[0][1]
+            y_d[k] = loop.position.desired(t)[0][1]
             np.maximum(peak[:, 0], np.abs(tau[0]), out=peak[:, 0])
             np.maximum(peak[:, 1], np.abs(tau[1]), out=peak[:, 1])
-            sim.advance(tau)
             if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == n):
                 progress(k + 1, n)
     contact = plant.contact

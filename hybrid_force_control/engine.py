@@ -61,15 +61,29 @@ class Run:
         return self.t_ns / 1e9
 
 
+@dataclass
 class ClosedLoop:
-    """The four parts of the graph, built from a scenario."""
+    """The four parts of the graph; step() runs one control period in the lockstep graph's order."""
 
-    def __init__(self, scenario: Scenario) -> None:
-        self.scenario = scenario
-        self.sim = Simulator(scenario.plant, scenario.sim)
-        self.position = PositionController(scenario.position)
-        self.force = ForceController(scenario.force, scenario.force_arm, scenario.ran)
-        self.mixer = Mixer(scenario.mixer)
+    sim: Simulator
+    position: PositionController
+    force: ForceController
+    mixer: Mixer
+
+    @classmethod
+    def of(cls, scenario: Scenario) -> ClosedLoop:
+        return cls(Simulator(scenario.plant, scenario.sim), PositionController(scenario.position),
+                   ForceController(scenario.force, scenario.force_arm, scenario.ran), Mixer(scenario.mixer))
+
+    def step(self) -> tuple:
+        """Measure, both loops, mix, integrate; (measurement, t, tau_p, tau_f, tau, force state)."""
+        m = self.sim.measure()
+        t = ns_to_s(m.t_ns)
+        tau_p = self.position.step(t, m.q, m.dq)
+        tau_f, fs = self.force.step(t, m.q, m.dq, m.f)
+        tau = self.mixer.step(t, tau_p, tau_f)
+        self.sim.advance(tau)
+        return m, t, tau_p, tau_f, tau, fs
 
 
 PROGRESS_EVERY = 100  # steps between two progress calls
@@ -77,18 +91,12 @@ PROGRESS_EVERY = 100  # steps between two progress calls
 
 def run(scenario: Scenario, progress: Callable[[int, int], None] | None = None) -> Run:
     """Run the scenario for sim.duration and return every signal."""
-    loop = ClosedLoop(scenario)
-    sim, position, force, mixer = loop.sim, loop.position, loop.force, loop.mixer
+    loop = ClosedLoop.of(scenario)
     n = scenario.sim.steps
     rows = []
     for k in range(n):
-        m = sim.measure()
-        t = ns_to_s(m.t_ns)
-        tau_p = position.step(t, m.q, m.dq)
-        tau_f, fs = force.step(t, m.q, m.dq, m.f)
-        tau = mixer.step(t, tau_p, tau_f)
-        rows.append((m, position.desired(t)[0], tau_p, tau_f, tau, fs))
-        sim.advance(tau)
+        m, t, tau_p, tau_f, tau, fs = loop.step()
+        rows.append((m, loop.position.desired(t)[0], tau_p, tau_f, tau, fs))
         if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == n):
             progress(k + 1, n)
     return run_from_rows(rows)
