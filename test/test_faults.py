@@ -424,7 +424,7 @@ def test_sim_restarted_mid_run_and_the_controllers_start_fresh(tmp_path):
 
 
 # --- 3. bad live parameter updates ---------------------------------------------------------------
-PARAMS_RUN_S = 1.5  # s of sim time
+PARAMS_RUN_S = 5.0  # s of sim time: several s of wall time even for a fast graph, so that the probe is matched and the updates land mid-run
 SERVICE_TIMEOUT = 20.0  # s
 # (node, values set together, words the reason must contain)
 BAD_UPDATES = [
