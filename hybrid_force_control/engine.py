@@ -103,7 +103,7 @@ def run(scenario: Scenario, progress: Callable[[int, int], None] | None = None) 
 
 
 def run_from_rows(rows: list) -> Run:
-    """A Run from (Measurement, r_d, tau_p, tau_f, tau, ForceState) per step; floats or batch arrays."""
+    """A Run from (Measurement, r_d, tau_p, tau_f, tau, ForceState) per step of one run (floats)."""
     ms, r_d, tau_p, tau_f, tau, fs = zip(*rows) if rows else ((),) * 6
     fields = ForceState._fields
     states = dict(zip(fields, zip(*fs))) if fs else {f: () for f in fields}

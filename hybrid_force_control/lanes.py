@@ -1,8 +1,8 @@
 """Elementwise math for the control core, on Python floats (one run) or numpy arrays (a batch).
 
 The core's step functions are written on scalar components (q1, q2, ...) with the elementary
-functions of an `Ops`. With SCALAR, every value is a Python float and a step costs a few
-microseconds (numpy's per-call overhead on 2x2 arrays would cost ten times more); with
+functions of an `Ops`. With SCALAR, every value is a Python float and a step function costs a
+few microseconds (numpy's per-call overhead on 2x2 arrays cost ten times more); with
 VECTOR, every value is an array over a batch of runs, so one call steps the whole batch.
 Both run the same lines, so a batch lane and a single run compute the same formula.
 
