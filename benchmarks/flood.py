@@ -1,10 +1,12 @@
 """Recorder throughput: publish JointState at a fixed rate into the stack's mcap_recorder, count what the bag holds.
 
-    flood.py --rate 20000 --seconds 2 --bag /tmp/flood   # prints {"sent", "recorded", "achieved"} as JSON
+    flood.py --rate 20000 --seconds 2 --bag /tmp/flood [--publishers 2]   # prints {"sent", "recorded", "achieved"} as JSON
 
-The recorder runs as its own process, as in the graph (reliable, its default queue depth);
-the publisher waits for the match, sends rate x seconds messages paced in 1 ms batches, then
-stops the recorder with SIGINT, as `hfc run` does, and counts the messages in the MCAP file.
+The recorder runs as its own process, as in the graph (reliable, its default queue depth). Each
+publisher is a process of its own (one rclpy publisher tops out near 35000 msg/s here, below
+the recorder); all wait for the match, start at one agreed time and send rate / publishers
+messages per second, paced in a busy loop. Then the recorder is stopped with SIGINT, as `hfc
+run` does, and the messages in the MCAP file are counted.
 """
 from __future__ import annotations
 
@@ -17,49 +19,74 @@ import time
 from pathlib import Path
 
 TOPIC = "/flood"
+START_DELAY_S = 3.0  # s from the parent's start to the agreed first message: time to start and match
+
+
+def publish(rate: float, count: int, start: float, first_stamp: int) -> dict:
+    """Send count messages at rate from time.time() = start; this process's {sent, seconds}."""
+    import rclpy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    rclpy.init()
+    try:
+        node = rclpy.create_node(f"flood_{first_stamp}")
+        pub = node.create_publisher(JointState, TOPIC, QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE))
+        while pub.get_subscription_count() < 1:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if time.time() > start + 30.0:
+                raise RuntimeError("the recorder did not subscribe")
+        msg = JointState()
+        msg.name = ["joint1", "joint2"]
+        msg.position, msg.velocity, msg.effort = [0.1, 0.2], [0.3, 0.4], [0.5, 0.6]
+        while time.time() < start:
+            time.sleep(0.001)
+        t0 = time.perf_counter()
+        for i in range(count):
+            target = t0 + i / rate
+            while time.perf_counter() < target:
+                pass
+            msg.header.stamp.sec = first_stamp + i
+            pub.publish(msg)
+        seconds = time.perf_counter() - t0
+        time.sleep(1.0)  # for the last messages to be taken before this writer goes
+        return {"sent": count, "seconds": seconds}
+    finally:
+        rclpy.try_shutdown()
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rate", type=int, required=True, help="messages per second")
+    parser.add_argument("--rate", type=int, help="messages per second, over all publishers (required)")
     parser.add_argument("--seconds", type=float, default=2.0)
-    parser.add_argument("--bag", required=True)
+    parser.add_argument("--bag", help="bag directory the recorder writes")
+    parser.add_argument("--publishers", type=int, default=2, help="publisher processes (default 2)")
+    parser.add_argument("--child", nargs=3, type=float, metavar=("RATE", "COUNT", "START"), help=argparse.SUPPRESS)
+    parser.add_argument("--first-stamp", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.child:
+        rate, count, start = args.child
+        print(json.dumps(publish(rate, int(count), start, args.first_stamp)))
+        return 0
+    if not args.rate or not args.bag or args.publishers < 1:
+        parser.error("--rate, --bag and --publishers >= 1 are needed")
 
-    import rclpy
     from mcap.reader import make_reader
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState
 
     from hybrid_force_control.graph import executable, ros_environment
 
+    per = int(args.rate * args.seconds) // args.publishers
+    start = time.time() + START_DELAY_S
     rec = subprocess.Popen([str(executable("mcap_recorder")), "--ros-args", "-p", f"bag_path:={args.bag}", "-p", f"topics:=[{TOPIC}]"],
                            env=ros_environment(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    rclpy.init()
+    pubs = [subprocess.Popen([sys.executable, __file__, "--child", str(args.rate / args.publishers), str(per), repr(start), "--first-stamp", str(i * per)],
+                             stdout=subprocess.PIPE, text=True) for i in range(args.publishers)]
     try:
-        node = rclpy.create_node("flood")
-        pub = node.create_publisher(JointState, TOPIC, QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE))
-        deadline = time.monotonic() + 30.0
-        while pub.get_subscription_count() < 1:
-            rclpy.spin_once(node, timeout_sec=0.05)
-            if time.monotonic() > deadline:
-                raise RuntimeError("the recorder did not subscribe within 30 s")
-        time.sleep(0.5)
-        msg = JointState()
-        msg.name = ["joint1", "joint2"]
-        msg.position, msg.velocity, msg.effort = [0.1, 0.2], [0.3, 0.4], [0.5, 0.6]
-        total = int(args.rate * args.seconds)
-        t0 = time.perf_counter()
-        for i in range(total):
-            target = t0 + i / args.rate
-            while time.perf_counter() < target:
-                pass
-            msg.header.stamp.sec = i
-            pub.publish(msg)
-        achieved = total / (time.perf_counter() - t0)
-        time.sleep(1.0)
+        results = [json.loads(p.communicate(timeout=120)[0].strip().splitlines()[-1]) for p in pubs]
     finally:
-        rclpy.try_shutdown()
+        for p in pubs:
+            if p.poll() is None:
+                p.kill()
         rec.send_signal(signal.SIGINT)
         try:
             rec.wait(timeout=60)
@@ -69,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     for path in Path(args.bag).glob("*.mcap"):
         with path.open("rb") as fh:
             recorded += sum(1 for _ in make_reader(fh).iter_messages(topics=[TOPIC]))
-    print(json.dumps({"sent": total, "recorded": recorded, "achieved": achieved}))
+    sent = sum(r["sent"] for r in results)
+    print(json.dumps({"sent": sent, "recorded": recorded, "achieved": sent / max(r["seconds"] for r in results)}))
     return 0
 
 
