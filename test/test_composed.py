@@ -83,10 +83,14 @@ def test_composed_refuses_offline_and_a_bad_override():
     assert r.returncode == 2 and "no_such_gain" in r.stderr and "Traceback" not in r.stderr
 
 
+SIGINT_RUN_S = 100.0  # s of sim time, at dt = 1 ms
+
+
 def test_sigint_ends_the_run_and_leaves_a_readable_bag(tmp_path):
     """SIGINT mid-run: the sim stops, the recorder finalizes the bag, hfc exits 130 as for the graph."""
     bag = tmp_path / "interrupted"
-    proc = subprocess.Popen([*HFC, "run", str(PAPER["pd"]), "--composed", "--bag", str(bag)], env=ros_environment(),
+    # 100 s of sim time: even a fast composed run (thousands of steps/s) is still going at the SIGINT.
+    proc = subprocess.Popen([*HFC, "run", str(PAPER["pd"]), "--composed", "--bag", str(bag), "--duration", str(SIGINT_RUN_S)], env=ros_environment(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         logs = tmp_path / "interrupted.logs"
@@ -104,5 +108,5 @@ def test_sigint_ends_the_run_and_leaves_a_readable_bag(tmp_path):
             proc.wait()
     assert proc.returncode == 130
     states = [m.stamp_ns(decode(r)) for r in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]
-    assert 0 < len(states) < 10_000
+    assert 0 < len(states) < round(SIGINT_RUN_S * 1000)
     assert states == [k * 1_000_000 for k in range(len(states))]
