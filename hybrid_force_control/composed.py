@@ -25,6 +25,7 @@ from typing import Callable
 
 from hybrid_force_control.graph import node_arguments, sim_overrides
 from hybrid_force_control.params import ConfigError
+from hybrid_force_control.ros_params import take_waiting
 
 # The default executor, measured with benchmarks/composed_executors.py on this project's 2-core
 # machine (shared, load average 1.3-2.3 during the measurement): paper scenario
@@ -36,7 +37,7 @@ from hybrid_force_control.params import ConfigError
 # engine's message for message (test/test_composed.py). The SingleThreadedExecutor rebuilds its
 # wait set of every entity of the five nodes (parameter services, /clock subscriptions, timers)
 # at every wait, which in lockstep is nearly every callback; the EventsExecutor is woken per
-# event. The SingleThreadedExecutor also missed wake-ups (see McapRecorder.take_waiting): once in the
+# event. The SingleThreadedExecutor also missed wake-ups (see ros_params.take_waiting): once in the
 # 10 s runs above a command sat unseen until the sim's resend_period (0.5 s) ran out.
 EXECUTORS = ("events", "single")
 DEFAULT_EXECUTOR = "events"
@@ -219,7 +220,7 @@ def run_composed(
             deadline = drain_from + DRAIN_LIMIT_S
             while time.monotonic() - max(recorder.last_message_at, drain_from) < DRAIN_QUIET_S and time.monotonic() < deadline:
                 spinner.spin_once(timeout_sec=0.02)
-            late = recorder.take_waiting()
+            late = take_waiting(recorder)
             if late:
                 counts = ", ".join(f"{topic}: {n}" for topic, n in late.items())
                 recorder.get_logger().warn(f"messages the executor was not woken for, taken directly: {counts}")

@@ -32,7 +32,7 @@ from rclpy.subscription import Subscription
 from hybrid_force_control.bag import BagError, BagWriter, message_class, qos_profiles_yaml
 from hybrid_force_control.config import RecorderConfig
 from hybrid_force_control.params import ConfigError
-from hybrid_force_control.ros_params import NodeParameters
+from hybrid_force_control.ros_params import NodeParameters, take_waiting
 
 DRAIN_QUIET_S = 0.2  # s without a message that ends the drain after a stop signal
 DRAIN_LIMIT_S = 5.0  # s, the longest the drain may take
@@ -124,23 +124,6 @@ class McapRecorder(Node):
         self.last_message_at = time.monotonic()
         self.writer.write(topic, data, time.time_ns(), info.get("source_timestamp") or None)
 
-    def take_waiting(self) -> dict[str, int]:
-        """Take, past the executor, every message waiting in the subscriptions; {topic: count}.
-
-        The SingleThreadedExecutor builds its wait set anew for each message it hands out, which
-        costs more than the message itself; after a wake-up this takes the whole backlog in one
-        go. It also takes what the wait set failed to report: a message now and then sits in a
-        subscription until the next one on that topic comes, and after the run's last step none
-        comes (seen in composed runs: 2 to 4 such messages at the end of most 10 s runs).
-        """
-        taken: dict[str, int] = {}
-        for topic, sub in self._recorded.items():
-            with sub.handle:
-                while (msg_info := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-                    self._on_message(topic, msg_info[0], msg_info[1])
-                    taken[topic] = taken.get(topic, 0) + 1
-        return taken
-
     def _on_lost(self, topic: str, event: QoSMessageLostInfo) -> None:
         self.lost[topic] = self.lost.get(topic, 0) + event.total_count_change
 
@@ -174,11 +157,11 @@ def main(args: list[str] | None = None) -> int:
         executor.add_node(node)
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.05)
-            node.take_waiting()
+            take_waiting(node)  # the backlog of this wake-up, in one go
         deadline = time.monotonic() + DRAIN_LIMIT_S
         while time.monotonic() - node.last_message_at < DRAIN_QUIET_S and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.02)
-            node.take_waiting()
+            take_waiting(node)  # the backlog of this wake-up, in one go
     except (ConfigError, BagError) as exc:
         logger.error(str(exc))
         return 2

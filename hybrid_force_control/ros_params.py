@@ -140,17 +140,21 @@ SPIN_SLICE_S = 3600.0  # s; any finite timeout will do, see spin_until
 TAKE_WAITING_S = 0.1  # s between two looks for messages the executor was not woken for
 
 
-def take_waiting(node: Node) -> int:
-    """Hand every message waiting in node's subscriptions to its callback; returns how many.
+def take_waiting(node: Node) -> dict[str, int]:
+    """Hand every message waiting in node's subscriptions to its callback; {topic: count taken}.
 
     rclpy 7.1.6's executors now and then leave a message in a subscription without waking up
     for it (seen with both the SingleThreadedExecutor and the EventsExecutor: a controller that
     never answered one state, a recorder that missed the last messages of a run). Lockstep
     would stall on such a message; this look, a few times a second, takes it. The executor's
     own event for a message taken here then finds the subscription empty and does nothing.
+    The SingleThreadedExecutor also rebuilds its wait set for every message it hands out, so a
+    node that takes many messages (the recorder) calls this after each wake-up to take its
+    backlog in one go.
     """
-    n = 0
+    taken: dict[str, int] = {}
     for sub in list(node.subscriptions):
+        n = 0
         while True:
             with sub.handle:
                 msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
@@ -161,7 +165,9 @@ def take_waiting(node: Node) -> int:
             else:
                 sub.callback(*msg_info)
             n += 1
-    return n
+        if n:
+            taken[sub.topic_name] = n
+    return taken
 
 
 def spin_until(node: Node, done: Future) -> None:
