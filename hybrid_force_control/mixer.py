@@ -30,7 +30,6 @@ class Mixer:
     def __init__(self, config: MixerConfig, ops: Ops = SCALAR) -> None:
         self.config = config
         self.ops = ops
-        self.limit = tuple(float(v) for v in config.torque_limit)
         self.tau_prev: tuple | None = None
         self.t_prev: float | None = None
 
@@ -43,7 +42,7 @@ class Mixer:
             step = rate * (t - self.t_prev)
             prev1, prev2 = self.tau_prev
             tau1, tau2 = prev1 + clip(ops, tau1 - prev1, -step, step), prev2 + clip(ops, tau2 - prev2, -step, step)
-        lim1, lim2 = self.limit
+        lim1, lim2 = self.config.torque_limit
         tau = (clip(ops, tau1, -lim1, lim1), clip(ops, tau2, -lim2, lim2))
         self.tau_prev, self.t_prev = tau, t
         return tau

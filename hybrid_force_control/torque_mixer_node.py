@@ -92,7 +92,6 @@ class TorqueMixerNode(Node):
     def send(self, t_ns: int, parts: list) -> None:
         if self.params.take_pending() is not None:
             self.mixer.config = self.params.get(MixerConfig)
-            self.mixer.limit = tuple(float(v) for v in self.mixer.config.torque_limit)
         hold_steps = self.params.get(MixerConfig).hold_steps
         taus = []
         for i, msg in enumerate(parts):

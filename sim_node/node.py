@@ -158,6 +158,7 @@ class SimNode(Node):
         """Integrate the current step under tau, then publish the next state or finish."""
         if self.params.take_pending() is not None:
             self.node_params = self.params.get(SimNodeParams)
+            self.sim.sim = self.params.get(SimParams)  # only torque_limit can change: the rest is read-only
             self.sim.plant = self.plant_from_params()
         try:
             self.sim.advance(tau)

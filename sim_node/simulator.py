@@ -98,7 +98,6 @@ class Simulator:
         self.q = (q1, q2)
         self.dq = (zero, zero)
         self.tau = (zero, zero)
-        self.limit = tuple(float(v) for v in sim.torque_limit)
 
     @property
     def plant(self) -> Plant:
@@ -124,7 +123,7 @@ class Simulator:
         whose result is not finite (one run; a batch lets such lanes turn NaN).
         """
         ops = self.ops
-        (u1, u2), (l1, l2) = tau, self.limit
+        (u1, u2), (l1, l2) = tau, self.sim.torque_limit
         if ops is SCALAR and not (math.isfinite(u1) and math.isfinite(u2)):
             raise PlantDiverged(f"refusing to integrate a non-finite torque {[float(u1), float(u2)]}", ns_to_s(self.t_ns))
         tau = (clip(ops, u1, -l1, l1), clip(ops, u2, -l2, l2))

@@ -2,8 +2,12 @@
 including stamp matching, against the core computed in the test process."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -125,20 +129,47 @@ def test_torque_mixer_sums_torques_of_the_same_stamp_only():
         assert cmd.stamps() == [DT_NS]
 
 
+def stand_in_for_the_graph(p):
+    """The probe subscribes and publishes where the controllers and the mixer would, so that a
+    lone sim_node starts; ([two /joint_states inboxes], wrench inbox, command publisher)."""
+    js = [Inbox(p.node, JointState, m.TOPIC_JOINT_STATES) for _ in range(2)]  # as two controllers
+    wrench = Inbox(p.node, WrenchStamped, m.TOPIC_WRENCH)
+    Inbox(p.node, PoseStamped, m.TOPIC_EE_POSE)
+    Inbox(p.node, Clock, m.TOPIC_CLOCK)
+    for topic in (m.TOPIC_TAU_P, m.TOPIC_TAU_F):  # stand in for the mixer's subscriptions
+        Inbox(p.node, JointState, topic)
+        p.node.create_publisher(JointState, topic, m.QOS)
+    return js, wrench, p.node.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)
+
+
+def test_sim_node_applies_a_live_torque_limit_at_the_next_step():
+    """torque_limit set on a running sim_node saturates the torque it integrates from the next step on."""
+    sc = load_scenario(PAPER)
+    limit = [3.0, 1.5]
+    ref = Simulator(sc.plant, dataclasses.replace(sc.sim, torque_limit=tuple(limit)))
+    with processes(start("sim_node", PAPER, "duration:=0.002", "resend_period:=30.0")), probe() as p:
+        js, _, cmd = stand_in_for_the_graph(p)
+        p.spin_until(lambda: len(js[0].msgs) == 1, TIMEOUT, "the first state")
+        client = p.node.create_client(SetParameters, "/sim_node/set_parameters")
+        p.spin_until(client.service_is_ready, TIMEOUT, "the set_parameters service")
+        future = client.call_async(SetParameters.Request(parameters=[Parameter("torque_limit", value=limit).to_parameter_msg()]))
+        p.spin_until(future.done, TIMEOUT, "the answer of set_parameters")
+        assert future.result().results[0].successful, future.result().results[0].reason
+        tau = (100.0, -100.0)  # far above the new limit, far below the config's 2000 N m
+        cmd.publish(m.torque(0, NAMES, tau))
+        ref.advance(tau)
+        p.spin_until(lambda: len(js[0].msgs) == 2, TIMEOUT, "the second state")
+        assert list(js[0].msgs[1].effort) == [3.0, -1.5] == list(ref.tau)
+        assert list(js[0].msgs[1].position) == list(ref.q)
+
+
 def test_sim_node_steps_only_on_the_command_for_its_current_stamp():
     """Lockstep: the sim waits for its graph, publishes state k, and integrates only on the command stamped t_k."""
     sc = load_scenario(PAPER)
     ref = Simulator(sc.plant, sc.sim)
     steps = 3
     with processes(start("sim_node", PAPER, f"duration:={steps * 0.001}", "resend_period:=30.0")) as procs, probe() as p:
-        js = [Inbox(p.node, JointState, m.TOPIC_JOINT_STATES) for _ in range(2)]  # as two controllers
-        wrench = Inbox(p.node, WrenchStamped, m.TOPIC_WRENCH)
-        Inbox(p.node, PoseStamped, m.TOPIC_EE_POSE)
-        Inbox(p.node, Clock, m.TOPIC_CLOCK)
-        for topic in (m.TOPIC_TAU_P, m.TOPIC_TAU_F):  # stand in for the mixer's subscriptions
-            Inbox(p.node, JointState, topic)
-            p.node.create_publisher(JointState, topic, m.QOS)
-        cmd = p.node.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)
+        js, wrench, cmd = stand_in_for_the_graph(p)
         p.spin_until(lambda: len(js[0].msgs) == 1 and len(wrench.msgs) == 1, TIMEOUT, "the first state")
         first = js[0].msgs[0]
         assert m.stamp_ns(first) == 0 and list(first.position) == list(ref.q)
