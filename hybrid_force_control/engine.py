@@ -107,7 +107,7 @@ def run_from_rows(rows: list) -> Run:
     ms, r_d, tau_p, tau_f, tau, fs = zip(*rows) if rows else ((),) * 6
     fields = ForceState._fields
     states = dict(zip(fields, zip(*fs))) if fs else {f: () for f in fields}
-    pair = lambda values: np.asarray(values, dtype=float).reshape(len(rows), 2, -1).squeeze(-1) if len(rows) else np.zeros((0, 2))  # noqa: E731
+    pair = lambda values: np.array(values, dtype=float).reshape(-1, 2)  # noqa: E731  # (N, 2), also for N = 0
     return Run(
         t_ns=np.array([m.t_ns for m in ms], dtype=np.int64),
         q=pair([m.q for m in ms]), dq=pair([m.dq for m in ms]), r=pair([m.r for m in ms]), f=pair([m.f for m in ms]),

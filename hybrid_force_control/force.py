@@ -150,8 +150,8 @@ class ForceController:
         e_f = f_n - c.f_d  # (2.6); f_d is constant, so df_d = ddf_d = 0
         de_f = k_e * dx
         x2 = de_f + c.alpha * e_f  # (2.8)
-        in_contact = True if c.contact_transition == "none" else f_n > c.contact_threshold
-        U_approach = mr0 * c.approach_gain * (c.approach_speed - dx) + g_r
+        guarded = c.contact_transition == "guarded"
+        in_contact = f_n > c.contact_threshold if guarded else True
         nn = 0.0 * e_f
         if c.controller == "pd":
             U = c.f_d - c.pd_p * e_f - c.pd_d * de_f
@@ -171,6 +171,7 @@ class ForceController:
                 net.grow(X, nearest, omega_r - self.nn_prev, t, learning)
             net.prune(phi, in_contact)
             nn = ops.where(in_contact, nn, 0.0)
-        U = ops.where(in_contact, U, U_approach)
+        if guarded:
+            U = ops.where(in_contact, U, mr0 * c.approach_gain * (c.approach_speed - dx) + g_r)  # bounded-speed approach
         self.dr_prev, self.U_prev, self.nn_prev = (dx, dy), U, nn
         return (j00 * U, j01 * U), ForceState(e_f, de_f, x2, nn, net.n_units, in_contact, U)

@@ -276,7 +276,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         bases[Path(config).stem] = s
     ranges = Ranges(**{name: getattr(args, name) for name in FACTORS})
     workers = args.workers or os.cpu_count() or 1
-    chunk = args.chunk or max(1, min(250, math.ceil(args.runs * len(bases) / workers / len(bases))))
+    chunk = args.chunk or min(250, math.ceil(args.runs / workers))  # one batch per worker and controller
     bar = Bar(args.runs * len(bases), enabled=sys.stderr.isatty())
     t0 = time.monotonic()
     results = run_sweep(bases, ranges, args.runs, args.seed, chunk, workers=workers, scheduler=args.scheduler, bar=bar)
