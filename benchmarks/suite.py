@@ -17,7 +17,6 @@ so each figure comes with the floor or reference measured beside it.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform

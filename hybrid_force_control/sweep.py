@@ -29,7 +29,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -171,7 +171,7 @@ def where_it_fails(results: dict[str, list[dict]], factor: str = "wall_stiffness
     all_rows = [r for rows in results.values() for r in rows]
     lo, hi = min(r[factor] for r in all_rows), max(r[factor] for r in all_rows)
     edges = np.linspace(lo, hi, bins + 1)
-    head = f"| controller | " + " | ".join(f"{factor} {a:.3g}-{b:.3g}" for a, b in zip(edges[:-1], edges[1:])) + " |"
+    head = "| controller | " + " | ".join(f"{factor} {a:.3g}-{b:.3g}" for a, b in zip(edges[:-1], edges[1:])) + " |"
     lines = [head, "|" + "---|" * (bins + 1)]
     for label, rows in results.items():
         cells = []

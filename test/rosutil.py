@@ -7,7 +7,7 @@ import signal
 import subprocess
 import time
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable, Iterator, Sequence
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -82,3 +82,25 @@ def processes(*procs: subprocess.Popen) -> Iterator[list[subprocess.Popen]]:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+
+SIGINT_RUN_S = 100.0  # s of sim time: even a fast run (thousands of steps/s) is still going at the SIGINT
+
+
+def interrupt_run(argv: Sequence[str], logs: Path, after_s: float) -> int:
+    """Start a run (argv), SIGINT it after_s after a log under logs says "graph connected"; its exit status."""
+    proc = subprocess.Popen(list(argv), env=ros_environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 120
+        while not any("graph connected" in f.read_text() for f in logs.glob("*.log")):
+            assert time.monotonic() < end, "the graph did not start"
+            assert proc.poll() is None, proc.stderr.read()
+            time.sleep(0.1)
+        time.sleep(after_s)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode

@@ -6,9 +6,6 @@ either executor, and keep the separate-process graph's parameter handling and ba
 from __future__ import annotations
 
 import json
-import signal
-import subprocess
-import time
 
 import pytest
 import yaml
@@ -17,7 +14,7 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagReader, decode
 from hybrid_force_control.composed import EXECUTORS, LOG_FILE
 from hybrid_force_control.config import read_parameter_file
-from hybrid_force_control.graph import ros_environment
+from rosutil import SIGINT_RUN_S, interrupt_run
 from test_graph import GRAPH_TOPICS, HFC, PAPER, by_topic, hfc
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
@@ -83,30 +80,12 @@ def test_composed_refuses_offline_and_a_bad_override():
     assert r.returncode == 2 and "no_such_gain" in r.stderr and "Traceback" not in r.stderr
 
 
-SIGINT_RUN_S = 100.0  # s of sim time, at dt = 1 ms
-
-
 def test_sigint_ends_the_run_and_leaves_a_readable_bag(tmp_path):
     """SIGINT mid-run: the sim stops, the recorder finalizes the bag, hfc exits 130 as for the graph."""
     bag = tmp_path / "interrupted"
-    # 100 s of sim time: even a fast composed run (thousands of steps/s) is still going at the SIGINT.
-    proc = subprocess.Popen([*HFC, "run", str(PAPER["pd"]), "--composed", "--bag", str(bag), "--duration", str(SIGINT_RUN_S)], env=ros_environment(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        logs = tmp_path / "interrupted.logs"
-        end = time.monotonic() + 120
-        while not any("graph connected" in f.read_text() for f in logs.glob("*.log")):
-            assert time.monotonic() < end, "the graph did not start"
-            assert proc.poll() is None, proc.stderr.read()
-            time.sleep(0.1)
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 130
+    status = interrupt_run([*HFC, "run", str(PAPER["pd"]), "--composed", "--bag", str(bag), "--duration", str(SIGINT_RUN_S)],
+                           tmp_path / "interrupted.logs", 1.0)
+    assert status == 130
     states = [m.stamp_ns(decode(r)) for r in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]
     assert 0 < len(states) < round(SIGINT_RUN_S * 1000)
     assert states == [k * 1_000_000 for k in range(len(states))]

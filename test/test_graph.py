@@ -6,10 +6,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -21,7 +19,7 @@ from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import NODES, PACKAGE, executable, ros_environment
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.runbag import signals_from_bag
-from rosutil import CONFIG
+from rosutil import CONFIG, SIGINT_RUN_S, interrupt_run
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
 
@@ -144,25 +142,11 @@ def node_pids(bag: Path) -> list[int]:
 def test_sigint_stops_every_node_and_leaves_a_readable_bag(tmp_path):
     """SIGINT to `hfc run` mid-run: all node processes exit, and the bag is finalized and readable."""
     bag = tmp_path / "interrupted"
-    proc = subprocess.Popen([*HFC, "run", str(PAPER["pd"]), "--bag", str(bag)], env=ros_environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        log = tmp_path / "interrupted.logs" / "sim_node.log"
-        end = time.monotonic() + 120
-        while not (log.exists() and "graph connected" in log.read_text()):
-            assert time.monotonic() < end, "the graph did not start"
-            assert proc.poll() is None, proc.stderr.read()
-            time.sleep(0.1)
-        time.sleep(2.0)
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 130
+    status = interrupt_run([*HFC, "run", str(PAPER["pd"]), "--bag", str(bag), "--duration", str(SIGINT_RUN_S)], tmp_path / "interrupted.logs", 2.0)
+    assert status == 130
     assert node_pids(bag) == []
     states = [r for r in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]
-    assert 0 < len(states) < 10_000
+    assert 0 < len(states) < round(SIGINT_RUN_S * 1000)
     assert [m.stamp_ns(decode(r)) for r in states] == [k * 1_000_000 for k in range(len(states))]
 
 
