@@ -73,6 +73,15 @@ class Nodes:
         self.starts: dict[str, int] = {}
         self.done_with: set[str] = set()
 
+    def start_recorded_graph(self, bag: Path, mixer: Sequence[str], sim: Sequence[str]) -> None:
+        """The recorder into bag, both controllers, the mixer and the sim (which waits for the
+        recorder too), with the given mixer and sim parameters."""
+        self.start("mcap_recorder", f"bag_path:={bag}")
+        self.start("position_controller")
+        self.start("force_controller")
+        self.start("torque_mixer", *mixer)
+        self.start("sim_node", "extra_subscribers:=1", *sim)
+
     def start(self, name: str, *params: str, config: Path = HJI) -> subprocess.Popen:
         """Start `name` with the scenario file and `-p name:key:=value` overrides."""
         n = self.starts[name] = self.starts.get(name, 0) + 1
@@ -255,11 +264,7 @@ def test_force_controller_killed_and_restarted_mid_run(tmp_path):
     try:
         with probe() as p:
             view = ProbeView(p, nodes)
-            nodes.start("mcap_recorder", f"bag_path:={bag}")
-            nodes.start("position_controller")
-            nodes.start("force_controller")
-            nodes.start("torque_mixer", f"partner_timeout:={PARTNER_TIMEOUT}", f"hold_steps:={HOLD_STEPS}")
-            nodes.start("sim_node", LONG_RUN, "extra_subscribers:=1", f"lockstep_timeout:={LOCKSTEP_TIMEOUT}")
+            nodes.start_recorded_graph(bag, (f"partner_timeout:={PARTNER_TIMEOUT}", f"hold_steps:={HOLD_STEPS}"), (LONG_RUN, f"lockstep_timeout:={LOCKSTEP_TIMEOUT}"))
             view.wait(lambda: view.t_ns >= 0, START_TIMEOUT, "the graph to connect")
             view.wait_sim_time(KILL_AT_NS, "the force to settle")
             nodes.kill("force_controller")
@@ -393,11 +398,7 @@ def test_sim_restarted_mid_run_and_the_controllers_start_fresh(tmp_path):
         with probe() as p:
             view = ProbeView(p, nodes)
             # One recorder for both runs: matched with the controllers long before the second one.
-            nodes.start("mcap_recorder", f"bag_path:={bag}")
-            nodes.start("position_controller")
-            nodes.start("force_controller")
-            nodes.start("torque_mixer", *EXACT_MIXER)
-            nodes.start("sim_node", LONG_RUN, "extra_subscribers:=1")
+            nodes.start_recorded_graph(bag, EXACT_MIXER, (LONG_RUN,))
             view.wait(lambda: view.t_ns >= 0, START_TIMEOUT, "the graph to connect")
             view.wait_sim_time(500 * DT_NS, "the first run to get going")  # the network has grown by now
             nodes.kill("sim_node")
@@ -461,11 +462,7 @@ def test_bad_live_updates_during_a_run_are_rejected_and_change_nothing(tmp_path)
     try:
         with probe() as p:
             view = ProbeView(p, nodes)
-            nodes.start("mcap_recorder", f"bag_path:={bag}")
-            nodes.start("position_controller")
-            nodes.start("force_controller")
-            nodes.start("torque_mixer", *EXACT_MIXER)
-            nodes.start("sim_node", f"duration:={PARAMS_RUN_S}", "extra_subscribers:=1", *EXACT_RUN)
+            nodes.start_recorded_graph(bag, EXACT_MIXER, (f"duration:={PARAMS_RUN_S}", *EXACT_RUN))
             view.wait_sim_time(100 * DT_NS, "the run to start")
             t_first = view.t_ns
             for node, values, words in BAD_UPDATES:
