@@ -4,6 +4,7 @@ The two inputs are paired by exact stamp; the law is selected by `controller: pd
 """
 from __future__ import annotations
 
+import functools
 import sys
 from typing import Any
 
@@ -35,8 +36,9 @@ class ForceControllerNode(Node):
         self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_TAU_F, m.QOS)
         self.state_pub = self.create_publisher(JointState, m.TOPIC_FORCE_STATE, m.QOS)
-        self.create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda msg: self.arrived(0, msg), m.QOS)
-        self.create_subscription(WrenchStamped, m.TOPIC_WRENCH, lambda msg: self.arrived(1, msg), m.QOS)
+        for i, (kind, read) in enumerate(((JointState, m.read_joint_state), (WrenchStamped, m.read_wrench))):
+            on_data = m.reading(read, functools.partial(self.arrived, i), functools.partial(self.diag.reject, INPUTS[i], "malformed"))
+            self.create_subscription(kind, INPUTS[i], on_data, m.QOS, raw=True)
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
     def reset(self) -> None:
@@ -46,7 +48,7 @@ class ForceControllerNode(Node):
         period = m.seconds_to_ns(p.get(GuardParams).min_input_period)
         self.stamp_guards = [StampGuard(period), StampGuard(period)]
         self.inputs = StampPairer(2)  # 0: joint state, 1: wrench
-        self.last: tuple[int, JointState, JointState] | None = None  # (stamp, torque, state) answered last
+        self.last: tuple[int, bytes, bytes] | None = None  # (stamp, torque, state) answered last
 
     def on_new_run(self) -> None:
         self.get_logger().info("sim time went back: a new run; starting with a fresh network")
@@ -72,7 +74,7 @@ class ForceControllerNode(Node):
         if pair is not None:
             self.compute(t_ns, *pair)
 
-    def compute(self, t_ns: int, state: JointState, wrench: WrenchStamped) -> None:
+    def compute(self, t_ns: int, state: m.JointStateData, wrench: m.WrenchStampedData) -> None:
         if self.params.take_pending() is not None:
             self.controller.reconfigure(self.params.get(ForceConfig), self.params.get(ArmParams), self.params.get(RanParams))
         q, dq = m.joint_arrays(state)

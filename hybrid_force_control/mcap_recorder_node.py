@@ -5,9 +5,17 @@ and that it does not record yet, so topics that appear later are recorded too. L
 it records /rosout and /parameter_events, skips hidden topics (a name part starting with '_')
 unless they are listed in `topics`, and adapts its request to the publishers' offers:
 reliable unless a publisher is best effort, transient local only if every publisher is.
-Messages are taken with raw=True and written unchanged: log_time is the receive time
-(time.time_ns()), publish_time the publisher's source timestamp. The bag is finalized on
-SIGINT and SIGTERM, after the messages already queued are written.
+Messages are taken with raw=True and written unchanged: log_time is the time the middleware
+received the message (its received_timestamp; time.time_ns() at the callback under an executor
+that gives no message info), publish_time the publisher's source timestamp. The bag is
+finalized on SIGINT and SIGTERM, after the messages already queued are written.
+
+The process takes its messages in batches: after each wake-up it waits BATCH_S, then takes
+everything queued. The SingleThreadedExecutor rebuilds its wait set of every entity of the node
+for each wake-up; woken once per message, as it is when it keeps up, that cost ~140 us of CPU
+per message in a 5-process lockstep run, and the recorder used more CPU than any node of the
+graph on a 2-core machine. Since log_time comes from the middleware, waiting changes no time
+in the bag; the topics' queues (queue_depth) hold the batch.
 
     mcap_recorder --ros-args -p bag_path:=bags/run1 [-p "topics:=[/joint_states]"]
 """
@@ -34,6 +42,7 @@ from hybrid_force_control.config import RecorderConfig
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import NodeParameters, take_waiting
 
+BATCH_S = 0.002  # s between a wake-up and the take of everything queued
 DRAIN_QUIET_S = 0.2  # s without a message that ends the drain after a stop signal
 DRAIN_LIMIT_S = 5.0  # s, the longest the drain may take
 
@@ -122,7 +131,7 @@ class McapRecorder(Node):
         if self.writer.closed:
             return
         self.last_message_at = time.monotonic()
-        self.writer.write(topic, data, time.time_ns(), info.get("source_timestamp") or None)
+        self.writer.write(topic, data, info.get("received_timestamp") or time.time_ns(), info.get("source_timestamp") or None)
 
     def _on_lost(self, topic: str, event: QoSMessageLostInfo) -> None:
         self.lost[topic] = self.lost.get(topic, 0) + event.total_count_change
@@ -157,6 +166,7 @@ def main(args: list[str] | None = None) -> int:
         executor.add_node(node)
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.05)
+            time.sleep(BATCH_S)
             take_waiting(node)  # the backlog of this wake-up, in one go
         deadline = time.monotonic() + DRAIN_LIMIT_S
         while time.monotonic() - node.last_message_at < DRAIN_QUIET_S and time.monotonic() < deadline:

@@ -15,15 +15,14 @@ shows its fields; its frame_id says "controller/learning_law".
 """
 from __future__ import annotations
 
+import functools
 import math
 import struct
-from typing import Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
-import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import WrenchStamped
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from hybrid_force_control.force import ForceState
@@ -52,7 +51,7 @@ def to_time(t_ns: int) -> Time:
 
 
 def stamp_ns(msg) -> int:
-    """The header stamp of msg in integer nanoseconds."""
+    """The header stamp of msg (an rclpy message or a decoded one) in integer nanoseconds."""
     s = msg.header.stamp
     return stamp_to_ns(s.sec, s.nanosec)
 
@@ -67,54 +66,239 @@ def cdr_stamp_ns(data: bytes) -> int:
     return sec * 1_000_000_000 + nanosec
 
 
-def clock(t_ns: int) -> Clock:
-    return Clock(clock=to_time(t_ns))
+# --- The step's messages as CDR bytes ------------------------------------------------------------
+# The nodes publish the messages of every step as serialized bytes built here, and read the ones
+# they take from the raw bytes (subscriptions with raw=True), instead of through rclpy's message
+# classes: building a JointState object and publishing it cost ~12 us here, and taking one ~12 us,
+# against ~3 us each for bytes. The layout is XCDR1 (the ROS 2 default): a 4-byte encapsulation
+# header, then the fields, each aligned to its size counted from the end of that header.
+# test_messages checks both directions against rclpy's own serialization.
+CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
+_STAMP = struct.Struct("<iI")
 
 
-def joint_state(t_ns: int, names: Sequence[str], q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> JointState:
-    msg = JointState()
-    msg.header.stamp = to_time(t_ns)
-    msg.name = list(names)
-    msg.position = [float(q[0]), float(q[1])]
-    msg.velocity = [float(dq[0]), float(dq[1])]
-    msg.effort = [float(tau[0]), float(tau[1])]
-    return msg
+def _stamp(t_ns: int) -> bytes:
+    return _STAMP.pack(t_ns // 1_000_000_000, t_ns % 1_000_000_000)
 
 
-def torque(t_ns: int, names: Sequence[str], tau: np.ndarray) -> JointState:
+def _cdr_string(s: str) -> bytes:
+    """A string at a 4-aligned offset: uint32 length with the NUL, the bytes, the NUL."""
+    b = s.encode()
+    return struct.pack("<I", len(b) + 1) + b + b"\x00"
+
+
+def _pad(offset: int, n: int) -> bytes:
+    return b"\x00" * (-offset % n)
+
+
+@functools.lru_cache(maxsize=256)
+def _joint_state_layout(frame_id: str, names: tuple, counts: tuple) -> tuple[bytes, struct.Struct]:
+    """(the bytes from frame_id to the last name, the Struct of the three double sequences after them)."""
+    head = _cdr_string(frame_id)
+    head += _pad(8 + len(head), 4) + struct.pack("<I", len(names))
+    for name in names:
+        head += _pad(8 + len(head), 4) + _cdr_string(name)
+    offset, fmt = 8 + len(head), "<"
+    for n in counts:
+        fmt += "x" * (-offset % 4) + "I"
+        offset += -offset % 4 + 4
+        if n:
+            fmt += "x" * (-offset % 8) + f"{n}d"
+            offset += -offset % 8 + 8 * n
+    return head, struct.Struct(fmt)
+
+
+def joint_state_cdr(t_ns: int, names: Sequence[str], position: Sequence[float], velocity: Sequence[float], effort: Sequence[float], frame_id: str = "") -> bytes:
+    """sensor_msgs/JointState, serialized."""
+    head, tail = _joint_state_layout(frame_id, tuple(names), (len(position), len(velocity), len(effort)))
+    return b"".join((CDR_LE, _stamp(t_ns), head, tail.pack(len(position), *position, len(velocity), *velocity, len(effort), *effort)))
+
+
+_WORLD_HEAD = _cdr_string(WORLD_FRAME)
+_WORLD_PAD = _pad(8 + len(_WORLD_HEAD), 8)
+_SIX = struct.Struct("<6d")
+_WORLD_WRENCH_LEN = 12 + len(_WORLD_HEAD) + len(_WORLD_PAD) + _SIX.size
+_SEVEN = struct.Struct("<7d")
+
+
+def clock(t_ns: int) -> bytes:
+    """rosgraph_msgs/Clock, serialized."""
+    return CDR_LE + _stamp(t_ns)
+
+
+def joint_state(t_ns: int, names: Sequence[str], q: Sequence[float], dq: Sequence[float], tau: Sequence[float]) -> bytes:
+    return joint_state_cdr(t_ns, names, (float(q[0]), float(q[1])), (float(dq[0]), float(dq[1])), (float(tau[0]), float(tau[1])))
+
+
+def torque(t_ns: int, names: Sequence[str], tau: Sequence[float]) -> bytes:
     """A torque command: JointState with only effort filled."""
-    msg = JointState()
-    msg.header.stamp = to_time(t_ns)
-    msg.name = list(names)
-    msg.effort = [float(tau[0]), float(tau[1])]
-    return msg
+    return joint_state_cdr(t_ns, names, (), (), (float(tau[0]), float(tau[1])))
 
 
-def wrench(t_ns: int, f: np.ndarray) -> WrenchStamped:
-    msg = WrenchStamped()
-    msg.header.stamp = to_time(t_ns)
-    msg.header.frame_id = WORLD_FRAME
-    msg.wrench.force.x, msg.wrench.force.y = float(f[0]), float(f[1])
-    return msg
+def wrench(t_ns: int, f: Sequence[float]) -> bytes:
+    """geometry_msgs/WrenchStamped in frame world: force (f_x, f_y, 0), no torque."""
+    return b"".join((CDR_LE, _stamp(t_ns), _WORLD_HEAD, _WORLD_PAD, _SIX.pack(float(f[0]), float(f[1]), 0.0, 0.0, 0.0, 0.0)))
 
 
-def ee_pose(t_ns: int, r: np.ndarray, q: np.ndarray) -> PoseStamped:
-    msg = PoseStamped()
-    msg.header.stamp = to_time(t_ns)
-    msg.header.frame_id = WORLD_FRAME
-    msg.pose.position.x, msg.pose.position.y = float(r[0]), float(r[1])
+def ee_pose(t_ns: int, r: Sequence[float], q: Sequence[float]) -> bytes:
+    """geometry_msgs/PoseStamped in frame world: the tool at (x, y, 0), yaw q1 + q2."""
     yaw = float(q[0] + q[1])
-    msg.pose.orientation.z, msg.pose.orientation.w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+    pose = _SEVEN.pack(float(r[0]), float(r[1]), 0.0, 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
+    return b"".join((CDR_LE, _stamp(t_ns), _WORLD_HEAD, _WORLD_PAD, pose))
+
+
+def force_state(t_ns: int, s: ForceState, controller: str, learning_law: str) -> bytes:
+    return joint_state_cdr(t_ns, STATE_NAMES, [float(getattr(s, n)) for n in STATE_NAMES], (), (), frame_id=f"{controller}/{learning_law}")
+
+
+class Stamp(NamedTuple):
+    sec: int
+    nanosec: int
+
+
+class Header(NamedTuple):
+    stamp: Stamp
+    frame_id: str
+
+
+class JointStateData(NamedTuple):
+    """A sensor_msgs/JointState read from CDR: the fields the nodes use, under rclpy's names."""
+
+    header: Header
+    name: tuple
+    position: tuple
+    velocity: tuple
+    effort: tuple
+
+
+class Vector3(NamedTuple):
+    x: float
+    y: float
+    z: float
+
+
+class Wrench(NamedTuple):
+    force: Vector3
+    torque: Vector3
+
+
+class WrenchStampedData(NamedTuple):
+    header: Header
+    wrench: Wrench
+
+
+class _CdrReader:
+    """Reads XCDR1 fields in order; raises ValueError for bytes that are not such a message."""
+
+    def __init__(self, data: bytes) -> None:
+        if len(data) < 4 or data[1] not in (0, 1):
+            raise ValueError("not CDR: bad encapsulation header")
+        self.data, self.pos, self.end = data, 4, "<" if data[1] else ">"
+
+    def _take(self, fmt: str, size: int, align: int):
+        pos = self.pos + (-(self.pos - 4) % align)
+        try:
+            values = struct.unpack_from(self.end + fmt, self.data, pos)
+        except struct.error:
+            raise ValueError("truncated CDR message") from None
+        self.pos = pos + size
+        return values
+
+    def u32(self) -> int:
+        return self._take("I", 4, 4)[0]
+
+    def string(self) -> str:
+        n = self.u32()
+        if n < 1 or self.pos + n > len(self.data):
+            raise ValueError("truncated CDR message")
+        raw = self.data[self.pos:self.pos + n - 1]
+        self.pos += n
+        try:
+            return raw.decode()
+        except UnicodeDecodeError:
+            raise ValueError("a string that is not UTF-8") from None
+
+    def doubles(self, n: int | None = None) -> tuple:
+        if n is None:
+            n = self.u32()
+            if n == 0:
+                return ()
+        if 8 * n > len(self.data):
+            raise ValueError("truncated CDR message")
+        return self._take(f"{n}d", 8 * n, 8)
+
+    def header(self) -> Header:
+        sec, nanosec = self._take("iI", 8, 4)
+        return Header(Stamp(sec, nanosec), self.string())
+
+
+def read_joint_state(data: bytes) -> JointStateData:
+    """A serialized sensor_msgs/JointState, read; ValueError if it is not one.
+
+    A topic's messages mostly share one layout (the same frame_id, names and lengths): once one
+    is read, the next message of that length whose bytes from frame_id to the last name are the
+    same is read with that layout's Struct in one call.
+    """
+    known = _LAYOUTS.get(len(data))
+    if known is not None and data[1] == 1 and data.startswith(known[0], 12):
+        head, tail, counts, header_end, names = known
+        v = tail.unpack_from(data, 12 + len(head))
+        n0, n1 = counts[0], counts[1]
+        if (v[0], v[1 + n0], v[2 + n0 + n1]) == counts:
+            sec, nanosec = _STAMP.unpack_from(data, 4)
+            return JointStateData(Header(Stamp(sec, nanosec), header_end), names, v[1:1 + n0], v[2 + n0:2 + n0 + n1], v[3 + n0 + n1:])
+    r = _CdrReader(data)
+    header = r.header()
+    n = r.u32()
+    if 4 * n > len(data):
+        raise ValueError("truncated CDR message")
+    msg = JointStateData(header, tuple(r.string() for _ in range(n)), r.doubles(), r.doubles(), r.doubles())
+    counts = (len(msg.position), len(msg.velocity), len(msg.effort))
+    head, tail = _joint_state_layout(header.frame_id, msg.name, counts)
+    if data[1] == 1 and len(_LAYOUTS) < 64 and 12 + len(head) + tail.size == len(data) and data.startswith(head, 12):
+        _LAYOUTS[len(data)] = (head, tail, counts, header.frame_id, msg.name)
     return msg
 
 
-def force_state(t_ns: int, s: ForceState, controller: str, learning_law: str) -> JointState:
-    msg = JointState()
-    msg.header.stamp = to_time(t_ns)
-    msg.header.frame_id = f"{controller}/{learning_law}"
-    msg.name = list(STATE_NAMES)
-    msg.position = [float(getattr(s, n)) for n in STATE_NAMES]
-    return msg
+_LAYOUTS: dict[int, tuple] = {}  # message length -> (head, tail Struct, counts, frame_id, names) of a JointState read
+
+
+def read_wrench(data: bytes) -> WrenchStampedData:
+    """A serialized geometry_msgs/WrenchStamped, read; ValueError if it is not one."""
+    if len(data) == _WORLD_WRENCH_LEN and data[1] == 1 and data.startswith(_WORLD_HEAD, 12):  # the sim's: frame world
+        sec, nanosec = _STAMP.unpack_from(data, 4)
+        v = _SIX.unpack_from(data, _WORLD_WRENCH_LEN - _SIX.size)
+        return WrenchStampedData(Header(Stamp(sec, nanosec), WORLD_FRAME), Wrench(Vector3(*v[:3]), Vector3(*v[3:])))
+    r = _CdrReader(data)
+    header = r.header()
+    v = r.doubles(6)
+    return WrenchStampedData(header, Wrench(Vector3(*v[:3]), Vector3(*v[3:])))
+
+
+def reading(read: Callable[[bytes], Any], callback: Callable[[Any], None], reject: Callable[[str], None]) -> Callable[[bytes], None]:
+    """The callback of a raw subscription: read the bytes and hand the message to callback, or
+    pass reject the reason why they are not a message of the type."""
+    def on_data(data: bytes) -> None:
+        try:
+            msg = read(data)
+        except ValueError as exc:
+            reject(str(exc))
+            return
+        callback(msg)
+
+    return on_data
+
+
+TOPIC_TYPES = {  # the graph's topics and the types of their messages
+    TOPIC_CLOCK: "rosgraph_msgs/msg/Clock",
+    TOPIC_JOINT_STATES: "sensor_msgs/msg/JointState",
+    TOPIC_WRENCH: "geometry_msgs/msg/WrenchStamped",
+    TOPIC_EE_POSE: "geometry_msgs/msg/PoseStamped",
+    TOPIC_TAU_P: "sensor_msgs/msg/JointState",
+    TOPIC_TAU_F: "sensor_msgs/msg/JointState",
+    TOPIC_FORCE_STATE: "sensor_msgs/msg/JointState",
+    TOPIC_COMMAND: "sensor_msgs/msg/JointState",
+}
 
 
 def joint_arrays(msg: JointState) -> tuple[tuple, tuple]:

@@ -26,18 +26,21 @@ class PositionControllerNode(Node):
         self.diag = Diagnostics(self)
         self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_TAU_P, m.QOS)
-        self.create_subscription(JointState, m.TOPIC_JOINT_STATES, self.on_state, m.QOS)
+        self.create_subscription(JointState, m.TOPIC_JOINT_STATES, m.reading(m.read_joint_state, self.on_state, self.malformed), m.QOS, raw=True)
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
     def reset(self) -> None:
         self.stamp_guard = StampGuard(m.seconds_to_ns(self.params.get(GuardParams).min_input_period))
-        self.last: JointState | None = None  # the answer to guard.last_ns
+        self.last: bytes | None = None  # the answer to guard.last_ns
 
     def on_new_run(self) -> None:
         self.get_logger().info("sim time went back: a new run; forgetting the last one")
         self.reset()
 
-    def on_state(self, msg: JointState) -> None:
+    def malformed(self, detail: str) -> None:
+        self.diag.reject(m.TOPIC_JOINT_STATES, "malformed", detail)
+
+    def on_state(self, msg: m.JointStateData) -> None:
         reason = m.check_joint_state(msg, self.names, self.params.get(GuardParams))
         if reason:
             self.diag.reject(m.TOPIC_JOINT_STATES, reason)

@@ -26,10 +26,13 @@ def write_run_bag(run: Run, scenario: Scenario, path: str | Path) -> Path:
     names = scenario.sim.joint_names
     force = scenario.force
     with BagWriter(path) as bag:
+        for topic, type_name in m.TOPIC_TYPES.items():
+            bag.add_topic(topic, type_name)
         for k, t_ns in enumerate(run.t_ns.tolist()):
             fs = ForceState(*(getattr(run, n)[k].item() for n in ForceState._fields))
-            for topic, msg in (
-                (m.TOPIC_CLOCK, m.clock(t_ns)),
+            if scenario.sim.clock_at(k):
+                bag.write(m.TOPIC_CLOCK, m.clock(t_ns), t_ns)
+            for topic, data in (
                 (m.TOPIC_JOINT_STATES, m.joint_state(t_ns, names, run.q[k], run.dq[k], run.tau[k - 1] if k else np.zeros(2))),
                 (m.TOPIC_WRENCH, m.wrench(t_ns, run.f[k])),
                 (m.TOPIC_EE_POSE, m.ee_pose(t_ns, run.r[k], run.q[k])),
@@ -38,7 +41,7 @@ def write_run_bag(run: Run, scenario: Scenario, path: str | Path) -> Path:
                 (m.TOPIC_FORCE_STATE, m.force_state(t_ns, fs, force.controller, force.learning_law)),
                 (m.TOPIC_COMMAND, m.torque(t_ns, names, run.tau[k])),
             ):
-                bag.write_message(topic, msg, t_ns)
+                bag.write(topic, data, t_ns)
     return Path(path)
 
 

@@ -7,6 +7,7 @@ mixer no longer waits for it. Both are reported on /diagnostics as a fault.
 """
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from typing import Any
@@ -38,8 +39,9 @@ class TorqueMixerNode(Node):
         self.diag = Diagnostics(self)
         self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)
-        self.create_subscription(JointState, m.TOPIC_TAU_P, lambda msg: self.arrived(0, msg), m.QOS)
-        self.create_subscription(JointState, m.TOPIC_TAU_F, lambda msg: self.arrived(1, msg), m.QOS)
+        for i in range(2):
+            on_data = m.reading(m.read_joint_state, functools.partial(self.arrived, i), functools.partial(self.diag.reject, INPUTS[i], "malformed"))
+            self.create_subscription(JointState, INPUTS[i], on_data, m.QOS, raw=True)
         self.create_timer(CHECK_PERIOD_S, self.cover_for_silent, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
@@ -48,7 +50,7 @@ class TorqueMixerNode(Node):
         self.stamp_guards = [StampGuard(period), StampGuard(period)]
         self.inputs = StampPairer(2)  # 0: tau_p, 1: tau_f
         self.mixer = Mixer(self.params.get(MixerConfig))
-        self.last: tuple[int, JointState] | None = None  # (stamp, command) sent last
+        self.last: tuple[int, bytes] | None = None  # (stamp, command) sent last
         self.held = [(0.0, 0.0), (0.0, 0.0)]  # each controller's last torque
         self.silent_steps = [0, 0]
         self.waiting_since: dict[int, float] = {}  # stamp -> monotonic s when its first part came
@@ -57,7 +59,7 @@ class TorqueMixerNode(Node):
         self.get_logger().info("sim time went back: a new run; forgetting the last one")
         self.reset()
 
-    def arrived(self, i: int, msg: JointState) -> None:
+    def arrived(self, i: int, msg: m.JointStateData) -> None:
         reason = m.check_torque(msg, self.names, self.params.get(GuardParams))
         if reason:
             self.diag.reject(INPUTS[i], reason)

@@ -14,6 +14,7 @@ the input checks (hybrid_force_control.guard) are rejected and counted on /diagn
 """
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from typing import Any
@@ -71,7 +72,8 @@ class SimNode(Node):
             m.TOPIC_WRENCH: self.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS),
             m.TOPIC_EE_POSE: self.create_publisher(PoseStamped, m.TOPIC_EE_POSE, m.QOS),
         }
-        self.command_sub = self.create_subscription(JointState, m.TOPIC_COMMAND, self.on_command, m.QOS)
+        on_data = m.reading(m.read_joint_state, self.on_command, functools.partial(self.diag.reject, m.TOPIC_COMMAND, "malformed"))
+        self.command_sub = self.create_subscription(JointState, m.TOPIC_COMMAND, on_data, m.QOS, raw=True)
         # The watchdog watches the controllers' torques too, to say who is silent.
         self.answered: dict[str, int] = {"position_controller": -1, "force_controller": -1}
         for topic, who in ((m.TOPIC_TAU_P, "position_controller"), (m.TOPIC_TAU_F, "force_controller")):
@@ -146,7 +148,8 @@ class SimNode(Node):
         if self.first_state_at is None:
             self.first_state_at = time.monotonic()
         s = self.sim.measure()
-        self.pubs[m.TOPIC_CLOCK].publish(m.clock(s.t_ns))
+        if self.sim.sim.clock_at(self.sim.k):
+            self.pubs[m.TOPIC_CLOCK].publish(m.clock(s.t_ns))
         self.pubs[m.TOPIC_JOINT_STATES].publish(m.joint_state(s.t_ns, self.names, s.q, s.dq, s.tau))
         self.pubs[m.TOPIC_WRENCH].publish(m.wrench(s.t_ns, s.f))
         self.pubs[m.TOPIC_EE_POSE].publish(m.ee_pose(s.t_ns, s.r, s.q))
@@ -177,7 +180,7 @@ class SimNode(Node):
         silent = [who for who, stamp in self.answered.items() if stamp < t]
         return " and ".join(silent) if silent else "torque_mixer"
 
-    def on_command(self, msg: JointState) -> None:
+    def on_command(self, msg: m.JointStateData) -> None:
         if self.done.done() or not self.running:
             return
         reason = m.check_torque(msg, self.names, self.params.get(GuardParams))

@@ -38,14 +38,22 @@ class SimParams:
     start_y: float = param(0.0, "initial tool y (paper: r0 = [1.5, 0]), m", -10.0, 10.0, read_only=True)
     elbow: str = param("up", "inverse-kinematics branch of the initial pose: up (q2 <= 0) or down", choices=("up", "down"), read_only=True)
     torque_limit: tuple = param((2000.0, 2000.0), "per-joint saturation of the applied torque, N m", 0.0, 1e7)
+    clock_period: float = param(0.01, "sim time between two /clock messages, a whole multiple of dt (README 'Sim time'), s", 1e-6, 3600.0, read_only=True)
 
     def __post_init__(self) -> None:
         if abs(round(self.dt * 1e9) - self.dt * 1e9) > 1e-6:
             raise ConfigError("dt must be a whole number of nanoseconds")
+        every = self.clock_period / self.dt
+        if round(every) < 1 or abs(round(every) - every) > 1e-9 * every:
+            raise ConfigError(f"clock_period = {self.clock_period} s must be a whole multiple of dt = {self.dt} s")
 
     @property
     def dt_ns(self) -> int:
         return int(round(self.dt * 1e9))
+
+    def clock_at(self, k: int) -> bool:
+        """Whether step k's state comes with a /clock message: every clock_period, from step 0."""
+        return k % round(self.clock_period / self.dt) == 0
 
     @property
     def steps(self) -> int:

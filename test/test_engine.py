@@ -163,3 +163,24 @@ def test_progress_is_reported_every_few_steps_and_at_the_end():
     n = sc.sim.steps
     assert n % PROGRESS_EVERY != 0
     assert calls == [(k, n) for k in range(PROGRESS_EVERY, n, PROGRESS_EVERY)] + [(n, n)]
+
+
+def test_offline_bag_carries_clock_every_clock_period(tmp_path):
+    """/clock comes with every clock_period of sim time (default 10 ms), or every step at dt."""
+    from hybrid_force_control import messages as m
+    from hybrid_force_control.runbag import read_topics, write_run_bag
+
+    for period, every in ((0.01, 10), (0.001, 1)):
+        sc = load_scenario(CONFIG / "paper_pd.yaml", {"sim_node": {"duration": 0.05, "clock_period": period}})
+        msgs = read_topics(write_run_bag(run(sc), sc, tmp_path / str(every)), [m.TOPIC_CLOCK, m.TOPIC_JOINT_STATES])
+        clock = [c.clock.sec * 10**9 + c.clock.nanosec for c in msgs[m.TOPIC_CLOCK]]
+        states = [m.stamp_ns(s) for s in msgs[m.TOPIC_JOINT_STATES]]
+        assert len(states) == 50 and clock == states[::every]
+
+
+@pytest.mark.parametrize("period", [0.0015, 0.0005])
+def test_clock_period_must_be_a_whole_multiple_of_dt(period):
+    from hybrid_force_control.params import ConfigError
+
+    with pytest.raises(ConfigError, match="whole multiple of dt"):
+        load_scenario(CONFIG / "paper_pd.yaml", {"sim_node": {"clock_period": period}})

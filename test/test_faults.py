@@ -626,7 +626,8 @@ def test_sim_on_another_host_link_cut_and_restored(tmp_path, two_hosts):
         view = MonitorView(monitor, sim_host, control_host)
         for name in ("position_controller", "force_controller", "torque_mixer"):
             control_host.start(name)
-        sim_host.start("sim_node", LONG_RUN, f"lockstep_timeout:={WATCHDOG_TIMEOUT}")
+        # /clock with every step, so that the monitor counts the watchdog's single steps.
+        sim_host.start("sim_node", LONG_RUN, f"lockstep_timeout:={WATCHDOG_TIMEOUT}", f"clock_period:={DT_NS / 1e9}")
         view.wait(lambda: view.t_ns >= 0, START_TIMEOUT, "the graph to connect across the hosts")
         view.wait_sim_time(300 * DT_NS, "progress across the hosts")
         assert [msg for lvl, msg in view.of("/sim_node") if lvl == ERROR] == [], "the watchdog tripped on a healthy link"

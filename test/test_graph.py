@@ -36,6 +36,13 @@ GRAPH_TOPICS = {
     m.TOPIC_COMMAND: "sensor_msgs/msg/JointState",
 }
 PAPER = {"pd": CONFIG / "paper_pd.yaml", "rbfln_hji": CONFIG / "paper_rbfln_hji.yaml"}
+STEPS = 10_000
+CLOCK_EVERY = 10  # steps between two /clock messages (clock_period 10 ms at dt 1 ms)
+
+
+def count_of(topic: str) -> int:
+    """Messages a 10 s lockstep run publishes on topic."""
+    return STEPS // CLOCK_EVERY if topic == m.TOPIC_CLOCK else STEPS
 
 
 def hfc(*args: str, timeout: float = RUN_TIMEOUT) -> subprocess.CompletedProcess:
@@ -87,7 +94,7 @@ def test_lockstep_bag_equals_offline_bag_sample_for_sample(recorded):
         assert set(offline) == set(GRAPH_TOPICS)
         for topic, expected in offline.items():
             got = graph[topic]
-            assert len(got) == len(expected) == 10_000, topic
+            assert len(got) == len(expected) == count_of(topic), topic
             mismatch = [i for i, (a, b) in enumerate(zip(got, expected)) if a != b]
             assert mismatch == [], f"{controller} {topic}: first differing sample {mismatch[:1]}"
         assert recorded[controller]["metrics"] == recorded[controller]["offline"]
@@ -108,8 +115,8 @@ def test_recorded_bag_read_by_an_independent_reader(recorded):
             stamps.append(msg.ros_msg.header.stamp.sec * 10**9 + msg.ros_msg.header.stamp.nanosec)
     for topic, type_name in GRAPH_TOPICS.items():
         assert types[topic] == type_name.replace("/msg/", "/msg/")
-        assert counts[topic] == 10_000, topic
-    assert stamps == [k * 1_000_000 for k in range(10_000)]
+        assert counts[topic] == count_of(topic), topic
+    assert stamps == [k * 1_000_000 for k in range(STEPS)]
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     recorded_counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
     assert {t: recorded_counts[t] for t in GRAPH_TOPICS} == {t: counts[t] for t in GRAPH_TOPICS}

@@ -104,8 +104,8 @@ def check_bag(bag: Path) -> None:
     assert [decode(r) for r in wrenches] == [wrench(k) for k in range(N)]
     log_times = [r.log_time_ns for r in everything]
     assert log_times == sorted(log_times)
-    # publish_time is the publisher's source timestamp, taken before the recorder received it
-    assert all(0 < r.publish_time_ns <= r.log_time_ns for r in joints + wrenches)
+    # publish_time is the publisher's source timestamp, log_time the middleware's receive time, just after it
+    assert all(0 < r.publish_time_ns <= r.log_time_ns < r.publish_time_ns + 10**9 for r in joints + wrenches)
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
     assert (counts[JOINTS], counts[WRENCH]) == (N, N)

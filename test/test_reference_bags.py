@@ -51,6 +51,6 @@ def test_offline_engine_reproduces_the_reference_bag(tmp_path, name):
     for topic in GRAPH_TOPICS:
         ref = [decode(x) for x in BagReader(REFERENCE / name).messages(topics=[topic])]
         now = [decode(x) for x in BagReader(offline).messages(topics=[topic])]
-        assert len(ref) == len(now) == 10_000, topic
+        assert len(ref) == len(now) == (1000 if topic == "/clock" else 10_000), topic  # /clock every 10 steps
         first = next((i for i, (a, b) in enumerate(zip(ref, now)) if a != b), None)
         assert first is None, f"{topic} differs from sample {first} on: re-record with `make reference-bags` if that is intended"
