@@ -18,6 +18,7 @@ EXECUTABLES = {
     "torque_mixer": "hybrid_force_control.torque_mixer_node:main",
     "mcap_recorder": "hybrid_force_control.mcap_recorder_node:main",
     "bag_player": "hybrid_force_control.bag_player_node:main",
+    "container": "hybrid_force_control.container:main",
 }
 
 

@@ -17,7 +17,7 @@ from hybrid_force_control.engine import Scenario, run, signals
 from hybrid_force_control.metrics import compute
 from hybrid_force_control import bagtools, play, replay, report, sweep
 from hybrid_force_control.composed import DEFAULT_EXECUTOR, EXECUTORS, run_composed
-from hybrid_force_control.graph import run_graph
+from hybrid_force_control.graph import check_groups, run_graph
 from hybrid_force_control.params import ConfigError
 from sim_node.simulator import PlantDiverged
 from hybrid_force_control.runbag import SCENARIO_FILE, signals_from_bag, write_run_bag
@@ -89,6 +89,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ConfigError("--offline and --composed exclude each other")
     if args.executor is not None and not args.composed:
         raise ConfigError("--executor applies to --composed runs only")
+    if args.group and (args.offline or args.composed):
+        raise ConfigError("--group applies to graph runs only (not --offline or --composed)")
+    groups = check_groups([g.split(",") for g in args.group])
     overrides = parse_overrides(args.set)
     if args.duration is not None:
         overrides.setdefault("sim_node", {})["duration"] = float(args.duration)
@@ -128,8 +131,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             result = run_composed(args.config, bag, args.mode, progress=show, overrides=ros_overrides(overrides), executor=executor)
             how = f"composed {args.mode} run ({executor} executor, {result.steps_per_s:.0f} steps/s)"
         else:
-            result = run_graph(args.config, bag, args.mode, progress=show, overrides=ros_overrides(overrides))
-            how = f"{args.mode} graph run"
+            result = run_graph(args.config, bag, args.mode, progress=show, overrides=ros_overrides(overrides), groups=groups)
+            how = f"{args.mode} graph run" + "".join(f", {'+'.join(g)} in one process" for g in groups)
         write_parameter_file(params, bag / SCENARIO_FILE)
         if bar:
             bar.at(scenario.sim.duration)
@@ -200,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace the bag if it exists")
     p.add_argument("--composed", action="store_true", help="run every node in this process on one executor (records only with --bag)")
     p.add_argument("--executor", choices=EXECUTORS, help=f"executor of a --composed run (default {DEFAULT_EXECUTOR}, the faster here)")
+    p.add_argument("--group", action="append", default=[], metavar="NODE,NODE", help="run these nodes in one process (repeatable), e.g. sim_node,torque_mixer: one cross-process hop fewer per step")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="graph run pacing")
     p.add_argument("--duration", type=float, help="simulated seconds, instead of the config's")
     p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="override one parameter of one node (repeatable), e.g. sim_node.dt=0.005")

@@ -105,18 +105,9 @@ def _recorder_for(executor: str) -> type:
 
 
 def _node_classes(executor: str) -> dict[str, Callable]:
-    from hybrid_force_control.force_controller_node import ForceControllerNode
-    from hybrid_force_control.position_controller_node import PositionControllerNode
-    from hybrid_force_control.torque_mixer_node import TorqueMixerNode
-    from sim_node.node import SimNode
+    from hybrid_force_control.container import node_classes
 
-    return {
-        "mcap_recorder": _recorder_for(executor),
-        "position_controller": PositionControllerNode,
-        "force_controller": ForceControllerNode,
-        "torque_mixer": TorqueMixerNode,
-        "sim_node": SimNode,
-    }
+    return {"mcap_recorder": _recorder_for(executor), **node_classes()}
 
 
 def _logging_arguments(logs: Path | None) -> list[str]:

@@ -4,6 +4,8 @@ Each node is started from <prefix>/lib/hybrid_force_control/<name>, the executab
 `ros2 run hybrid_force_control <name>` runs, found through the ament index, with
 `--ros-args --params-file CONFIG`. The recorder starts first and the sim waits until the
 recorder and every controller are connected, so the bag holds the run from its first step.
+A group (`hfc run --group sim_node,torque_mixer`) runs its nodes in one process, the
+`container` executable (hybrid_force_control.container); its log is <a>+<b>.log.
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ from hybrid_force_control.params import ConfigError
 
 PACKAGE = "hybrid_force_control"
 NODES = ("mcap_recorder", "position_controller", "force_controller", "torque_mixer", "sim_node")
+CONTAINER = "container"
 STOP_GRACE_S = 1.0  # s, for the recorder to take the last messages after the sim ends
 STOP_TIMEOUT_S = 10.0  # s, for a node to exit after SIGINT before it is killed
 
@@ -77,16 +80,34 @@ class Graph:
         self.config = config
         self.logs = logs
         self.env = env or ros_environment()
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.procs: dict[str, subprocess.Popen] = {}  # by process label: the node name, or a group's names joined by '+'
+        self.members: dict[str, tuple[str, ...]] = {}  # the nodes of each process
 
     def start(self, name: str, overrides: Sequence[str] = (), ros_args: Sequence[str] = (), params_file: Path | None = None) -> subprocess.Popen:
         """Start node `name` with the scenario file (or params_file), `-p name:key:=value`
         overrides and further ROS arguments such as remaps."""
         argv = [str(executable(name, self.env)), *node_arguments(name, params_file or self.config, overrides, ros_args)]
-        log = open(self.logs / f"{name}.log", "wb")
-        self.procs[name] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+        return self._spawn((name,), argv)
+
+    def start_group(self, overrides: dict[str, Sequence[str]]) -> subprocess.Popen:
+        """Start the nodes that are the keys of overrides in one container process, each with its overrides."""
+        names = tuple(overrides)
+        argv = [str(executable(CONTAINER, self.env)), "--nodes", ",".join(names), *node_arguments(names[0], self.config, overrides[names[0]])]
+        for name in names[1:]:
+            argv += [arg for o in overrides[name] for arg in ("-p", f"{name}:{o}")]
+        return self._spawn(names, argv)
+
+    def _spawn(self, names: tuple[str, ...], argv: list[str]) -> subprocess.Popen:
+        label = "+".join(names)
+        log = open(self.logs / f"{label}.log", "wb")
+        self.procs[label] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+        self.members[label] = names
         log.close()
-        return self.procs[name]
+        return self.procs[label]
+
+    def log_of(self, name: str) -> Path:
+        """The log file of the process that runs node `name`."""
+        return self.logs / f"{next(label for label, names in self.members.items() if name in names)}.log"
 
     def stop(self) -> dict[str, int]:
         """SIGINT every node still running, wait, kill what does not exit; return exit codes."""
@@ -100,7 +121,7 @@ class Graph:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-        return {n: p.returncode for n, p in self.procs.items()}
+        return {n: p.returncode for label, p in self.procs.items() for n in self.members[label]}
 
     def __enter__(self) -> Graph:
         return self
@@ -115,11 +136,13 @@ def run_graph(
     mode: str = "lockstep",
     progress: Callable[[float], None] | None = None,
     overrides: dict[str, list[str]] | None = None,
+    groups: Sequence[Sequence[str]] = (),
 ) -> GraphRun:
     """Run the scenario file through the graph, recording every topic to `bag`.
 
     progress(t) is called with the sim time in seconds as /clock advances. overrides holds
-    extra `key:=value` parameter assignments per node.
+    extra `key:=value` parameter assignments per node. Each of groups names nodes that share
+    one process (check_groups); every other node has a process of its own.
     Raises ConfigError if the sim does not finish cleanly; the node logs say why.
     """
     import rclpy
@@ -129,6 +152,7 @@ def run_graph(
 
     from hybrid_force_control.messages import QOS, TOPIC_CLOCK
 
+    groups = check_groups(groups)
     config, bag = Path(config).resolve(), Path(bag).resolve()
     if bag.exists():
         raise ConfigError(f"bag {bag} already exists")
@@ -149,12 +173,22 @@ def run_graph(
         executor.add_node(monitor)
         with Graph(config, logs) as graph:
             graph.start("mcap_recorder", [*overrides.get("mcap_recorder", []), f"bag_path:={bag}"])
-            for name in ("position_controller", "force_controller", "torque_mixer"):
-                graph.start(name, overrides.get(name, []))
-            sim = graph.start("sim_node", sim_args)
+            node_overrides = {name: overrides.get(name, []) for name in ("position_controller", "force_controller", "torque_mixer")}
+            node_overrides["sim_node"] = sim_args  # last: the sim's process starts the run
+            grouped = {name: group for group in groups for name in group}
+            sim = None
+            for name in node_overrides:
+                if name not in grouped:
+                    proc = graph.start(name, node_overrides[name])
+                elif name == grouped[name][-1]:  # a group starts with its last member's turn
+                    proc = graph.start_group({n: node_overrides[n] for n in grouped[name]})
+                else:
+                    continue
+                if name == "sim_node" or "sim_node" in grouped.get(name, ()):
+                    sim = proc
             while sim.poll() is None:
                 executor.spin_once(timeout_sec=0.1)
-                dead = [n for n, p in graph.procs.items() if p.poll() is not None and n != "sim_node"]
+                dead = [n for n, p in graph.procs.items() if p.poll() is not None and p is not sim]
                 if dead:
                     raise ConfigError(f"{', '.join(dead)} exited during the run; see {logs}")
             end = time.monotonic() + STOP_GRACE_S
@@ -166,5 +200,21 @@ def run_graph(
         rclpy.try_shutdown(context=context)
     result.wall_s = time.monotonic() - started
     if result.returncodes.get("sim_node") != 0:
-        raise ConfigError(f"sim_node exited with status {result.returncodes.get('sim_node')}; see {logs / 'sim_node.log'}")
+        raise ConfigError(f"sim_node exited with status {result.returncodes.get('sim_node')}; see {graph.log_of('sim_node')}")
     return result
+
+
+def check_groups(groups: Sequence[Sequence[str]]) -> list[tuple[str, ...]]:
+    """groups as tuples in the graph's start order, checked: the nodes a container holds, each in one group."""
+    from hybrid_force_control.container import node_classes
+
+    known, seen, out = tuple(node_classes()), set(), []
+    for group in groups:
+        unknown = [n for n in group if n not in known]
+        if unknown:
+            raise ConfigError(f"--group: unknown node {', '.join(unknown)} (a group holds some of {', '.join(known)}; the recorder has its own process)")
+        if len(group) < 2 or seen & set(group) or len(set(group)) != len(group):
+            raise ConfigError(f"--group {','.join(group)}: a group needs two or more nodes, each in one group only")
+        seen |= set(group)
+        out.append(tuple(n for n in known if n in group))
+    return out

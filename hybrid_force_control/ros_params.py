@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import array
 import dataclasses
+import functools
 import sys
 from typing import Any, Callable, Sequence
 
@@ -170,8 +171,8 @@ def take_waiting(node: Node) -> dict[str, int]:
     return taken
 
 
-def spin_until(node: Node, done: Future) -> None:
-    """Spin node on an EventsExecutor until done completes or rclpy shuts down.
+def spin_until(nodes: Sequence[Node], done: Future) -> None:
+    """Spin nodes (of one context) on one EventsExecutor until done completes or rclpy shuts down.
 
     The EventsExecutor is the fastest executor here across processes: the lockstep floor of four
     processes measured about 2x that of the SingleThreadedExecutor (benchmarks/floor.py, README
@@ -180,36 +181,46 @@ def spin_until(node: Node, done: Future) -> None:
     event queue's lock and starves the DDS and timer threads, so nothing from another process
     ever arrives. Every call here therefore has a finite timeout.
     """
-    executor = EventsExecutor(context=node.context)
-    executor.add_node(node)
-    node.create_timer(TAKE_WAITING_S, lambda: take_waiting(node), clock=Clock(clock_type=ClockType.STEADY_TIME))
+    context = nodes[0].context
+    executor = EventsExecutor(context=context)
+    for node in nodes:
+        executor.add_node(node)
+        node.create_timer(TAKE_WAITING_S, functools.partial(take_waiting, node), clock=Clock(clock_type=ClockType.STEADY_TIME))
     try:
-        while node.context.ok() and not done.done():
+        while context.ok() and not done.done():
             executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE_S)
     finally:
         executor.shutdown(timeout_sec=1.0)
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Init rclpy, spin the node that factory builds, and shut down cleanly (Jazzy-safe).
+    """Init rclpy, spin the node that factory builds, and shut down cleanly (Jazzy-safe)."""
+    return run_nodes([factory], args)
 
-    A node with a `done` Future spins until it completes and exits with its result.
-    A configuration error is printed as one line and gives exit status 2, not a traceback.
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: Sequence[str] | None = None) -> int:
+    """Init rclpy, build a node with each factory, spin them all on one executor, shut down cleanly.
+
+    When a node has a `done` Future (the sim), the process spins until it completes and exits
+    with its result; otherwise until SIGINT. A configuration error is printed as one line and
+    gives exit status 2, not a traceback.
     """
     rclpy.init(args=args)
-    node = None
+    nodes: list[Node] = []
     try:
-        node = factory()
-        done = getattr(node, "done", None)  # a node that ends by itself sets this Future's result
-        spin_until(node, Future() if done is None else done)
+        for factory in factories:
+            try:
+                nodes.append(factory())
+            except ConfigError as exc:
+                print(f"{factory.__name__}: {exc}", file=sys.stderr)
+                return 2
+        done = next((n.done for n in nodes if getattr(n, "done", None) is not None), None)  # a node that ends by itself
+        spin_until(nodes, Future() if done is None else done)
         return int(done.result() or 0) if done is not None else 0
-    except ConfigError as exc:
-        print(f"{factory.__name__}: {exc}", file=sys.stderr)
-        return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -1,6 +1,8 @@
 """The whole graph as separate processes, the way a user runs it (`hfc run`), on an isolated domain.
 
 One lockstep run of each paper config is recorded (module fixture); the tests read the bags.
+The PD run has every node in its own process; the RBFLN-HJI run has sim_node and
+torque_mixer in one container process (`--group`), the rest in their own.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ import yaml
 from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagReader, decode
 from hybrid_force_control.config import load_scenario
-from hybrid_force_control.graph import NODES, PACKAGE, executable, ros_environment
+from hybrid_force_control.graph import CONTAINER, NODES, PACKAGE, executable, ros_environment
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.runbag import signals_from_bag
 from rosutil import CONFIG, SIGINT_RUN_S, interrupt_run
@@ -36,6 +38,7 @@ GRAPH_TOPICS = {
     m.TOPIC_COMMAND: "sensor_msgs/msg/JointState",
 }
 PAPER = {"pd": CONFIG / "paper_pd.yaml", "rbfln_hji": CONFIG / "paper_rbfln_hji.yaml"}
+GROUPS = {"pd": [], "rbfln_hji": ["--group", "sim_node,torque_mixer"]}
 STEPS = 10_000
 CLOCK_EVERY = 10  # steps between two /clock messages (clock_period 10 ms at dt 1 ms)
 
@@ -56,7 +59,7 @@ def recorded(tmp_path_factory) -> dict[str, dict]:
     root = tmp_path_factory.mktemp("graph")
     for controller, config in PAPER.items():
         bag, offline = root / f"{controller}_graph", root / f"{controller}_offline"
-        graph = hfc("run", str(config), "--bag", str(bag), "--json")
+        graph = hfc("run", str(config), "--bag", str(bag), "--json", *GROUPS[controller])
         assert graph.returncode == 0, graph.stderr
         off = hfc("run", str(config), "--offline", "--bag", str(offline), "--json")
         assert off.returncode == 0, off.stderr
@@ -133,11 +136,35 @@ def test_ros2_run_finds_every_executable():
     assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / PACKAGE).is_file()
     assert (prefix / "share" / PACKAGE / "package.xml").is_file()
     assert (prefix / "share" / PACKAGE / "config" / "paper_rbfln_hji.yaml").is_file()
-    for name in (*NODES, "hfc"):
+    for name in (*NODES, CONTAINER, "hfc"):
         path = executable(name)
         assert path == prefix / "lib" / PACKAGE / name and os.access(path, os.X_OK)
     help_text = subprocess.run([str(executable("hfc")), "--help"], capture_output=True, text=True, env=env, timeout=60)
     assert help_text.returncode == 0 and "run" in help_text.stdout
+
+
+def test_grouped_run_has_one_process_and_one_log_for_the_group(recorded):
+    """--group sim_node,torque_mixer: one log file for the pair (the process's), named after both."""
+    logs = recorded["rbfln_hji"]["bag"].with_name("rbfln_hji_graph.logs")
+    assert sorted(p.name for p in logs.glob("*.log")) == ["force_controller.log", "mcap_recorder.log", "position_controller.log", "torque_mixer+sim_node.log"]
+    log = (logs / "torque_mixer+sim_node.log").read_text()
+    assert "[sim_node]: run complete: 10000 steps" in log
+
+
+@pytest.mark.parametrize("group, reason", [
+    ("sim_node,mcap_recorder", "unknown node mcap_recorder"),
+    ("sim_node", "two or more nodes"),
+    ("sim_node,sim_node", "two or more nodes, each in one group only"),
+])
+def test_bad_group_is_refused_in_one_line(group, reason, tmp_path):
+    r = hfc("run", str(PAPER["pd"]), "--bag", str(tmp_path / "b"), "--group", group, timeout=60)
+    assert r.returncode == 2 and reason in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "b").exists()
+
+
+def test_container_refuses_an_unknown_node():
+    r = subprocess.run([str(executable(CONTAINER)), "--nodes", "sim_node,planner", "--ros-args"], capture_output=True, text=True, timeout=60, env=ros_environment())
+    assert r.returncode == 2 and "unknown node planner" in r.stderr, r.stderr
 
 
 def node_pids(bag: Path) -> list[int]:
