@@ -42,7 +42,7 @@ from hybrid_force_control.config import RecorderConfig
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import NodeParameters, take_waiting
 
-BATCH_S = 0.002  # s between a wake-up and the take of everything queued
+BATCH_S = 0.01  # s between a wake-up and the take of everything queued
 DRAIN_QUIET_S = 0.2  # s without a message that ends the drain after a stop signal
 DRAIN_LIMIT_S = 5.0  # s, the longest the drain may take
 

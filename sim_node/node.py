@@ -20,11 +20,13 @@ import time
 from typing import Any
 
 import numpy as np
+import rclpy
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rclpy.clock import Clock as RclClock
 from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -33,7 +35,7 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import GuardParams
-from hybrid_force_control.ros_params import NodeParameters, run_node
+from hybrid_force_control.ros_params import NodeParameters, run_node, take_waiting
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
 from sim_node.simulator import PlantDiverged, SimNodeParams, SimParams, Simulator, safe_torque
 
@@ -51,6 +53,7 @@ CONTROLLER_SUBSCRIBERS = {
 SETTLE_S = 0.3  # s, after the graph reports every endpoint, for the last matches to complete
 WATCHDOG = "watchdog"
 
+WATCH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)  # the newest torque only
 ACK_TIMEOUT_S = 10.0  # s, for the subscribers to acknowledge the last states before the sim exits
 ACK_POLL_S = 0.01  # s, how often the sim checks for those acknowledgements
 
@@ -74,11 +77,15 @@ class SimNode(Node):
         }
         on_data = m.reading(m.read_joint_state, self.on_command, functools.partial(self.diag.reject, m.TOPIC_COMMAND, "malformed"))
         self.command_sub = self.create_subscription(JointState, m.TOPIC_COMMAND, on_data, m.QOS, raw=True)
-        # The watchdog watches the controllers' torques too, to say who is silent.
+        # The watchdog watches the controllers' torques too, to say who is silent. Their
+        # subscriptions belong to a node of their own, /sim_node/watchdog, that no executor spins:
+        # the middleware keeps the newest torque of each (depth 1), and silent_node() takes it
+        # only when a command is missing, instead of two wake-ups and callbacks every step.
         self.answered: dict[str, int] = {"position_controller": -1, "force_controller": -1}
+        self.watch = rclpy.create_node("watchdog", namespace="/sim_node", context=self.context, start_parameter_services=False)
         for topic, who in ((m.TOPIC_TAU_P, "position_controller"), (m.TOPIC_TAU_F, "force_controller")):
-            # Only the stamp is needed: taken from the raw bytes, one message fewer to build per step.
-            self.create_subscription(JointState, topic, lambda data, who=who: self.answered.__setitem__(who, m.cdr_stamp_ns(data)), m.QOS, raw=True)
+            self.watch.create_subscription(JointState, topic, lambda data, who=who: self.answered.__setitem__(who, m.cdr_stamp_ns(data)),
+                                           WATCH_QOS, raw=True)
         self.latest: tuple[int, np.ndarray, float] | None = None  # realtime: (stamp, tau, monotonic s) of the newest command
         self.published_at = 0.0  # monotonic s of the last state publication (lockstep)
         self.step_published_at = 0.0  # monotonic s of the current step's first publication
@@ -96,6 +103,10 @@ class SimNode(Node):
         self.get_logger().info(
             f"{self.node_params.mode} run of {sim_params.duration} s at dt = {sim_params.dt} s; waiting for the graph"
         )
+
+    def destroy_node(self) -> None:
+        self.watch.destroy_node()
+        super().destroy_node()
 
     def plant_from_params(self) -> Plant:
         p = self.params
@@ -176,6 +187,7 @@ class SimNode(Node):
 
     def silent_node(self) -> str:
         """Which node the missing command waits for, judged from the torques seen for this step."""
+        take_waiting(self.watch)
         t = self.latest[0] if self.node_params.mode == "realtime" and self.latest else self.sim.t_ns
         silent = [who for who, stamp in self.answered.items() if stamp < t]
         return " and ".join(silent) if silent else "torque_mixer"
