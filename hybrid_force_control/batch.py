@@ -51,97 +51,127 @@ def stack(items: Sequence) -> SimpleNamespace:
 
 
 class BatchRbfln:
-    """The RBFLN of rbfln.Rbfln for `lanes` runs at once, with the same methods on arrays."""
+    """The RBFLN of rbfln.Rbfln for `lanes` runs at once, with the same methods on arrays.
+
+    The per-unit arrays are unit-first, (max_units, lanes), so that the reductions over the units
+    of each lane (nearest centre, largest contribution, unit count) run along contiguous rows:
+    numpy reduces a (500, 40) array along its short last axis 8x slower than a (40, 500) one
+    along its first. centres, widths, W, active and idle_steps are lane-first views of them.
+    A free slot has |sC|^2 = inf, so its distance is inf and its phi exp(-inf) = 0: no mask is
+    applied per step. The per-step arithmetic on (units, lanes) arrays writes into buffers kept
+    here: fresh temporaries of that size (160 kB at 40 x 500) cost more than the arithmetic
+    (features took 220 us a step with them, 130 us without). So the phi that features() returns
+    is valid until its next call.
+    """
 
     def __init__(self, ran: RanParams, lanes: int) -> None:
         self.configure(ran)
         cap = ran.max_units
-        self.centres = np.zeros((lanes, cap, N_INPUTS))
-        self.widths = np.ones((lanes, cap))
-        self.W = np.zeros((lanes, cap))
+        self._centres = np.zeros((cap, lanes, N_INPUTS))
+        self._widths = np.ones((cap, lanes))
+        self._W = np.zeros((cap, lanes))
         self.V = np.zeros((lanes, N_INPUTS + 1))
-        self.active = np.zeros((lanes, cap), dtype=bool)
-        self.idle_steps = np.zeros((lanes, cap), dtype=np.int64)
+        self._active = np.zeros((cap, lanes), dtype=bool)
+        self._idle = np.zeros((cap, lanes), dtype=np.int64)
         self.added = np.zeros(lanes, dtype=np.int64)
         self.pruned = np.zeros(lanes, dtype=np.int64)
         self.used = 0  # slots [0, used) may be active in some lane; the rest are free everywhere
+        self._d2, self._phi, self._tmp, self._tmp2 = (np.empty((cap, lanes)) for _ in range(4))
         self._scale_centres()
+
+    centres = property(lambda self: self._centres.transpose(1, 0, 2), doc="(lanes, max_units, inputs) view")
+    widths = property(lambda self: self._widths.T, doc="(lanes, max_units) view")
+    W = property(lambda self: self._W.T, doc="(lanes, max_units) view")
+    active = property(lambda self: self._active.T, doc="(lanes, max_units) view")
+    idle_steps = property(lambda self: self._idle.T, doc="(lanes, max_units) view")
 
     def configure(self, ran: RanParams) -> None:
         self.ran = ran
         self.scale = np.asarray(ran.input_scale, dtype=float)
-        if hasattr(self, "centres"):
+        if hasattr(self, "_centres"):
             self._scale_centres()
 
     def _scale_centres(self) -> None:
-        """The scaled centres sC and |sC|^2 that features() uses, from centres and scale."""
-        self.sc = self.centres * self.scale
-        self.cc = np.einsum("lki,lki->lk", self.sc, self.sc)
+        """What features() uses: the scaled centres sC, input-first (inputs, units, lanes), their
+        |sC|^2 (inf for a free slot) and -1 / width^2."""
+        sc = self._centres * self.scale
+        self._sc = np.ascontiguousarray(sc.transpose(2, 0, 1))
+        self._cc = np.where(self._active, np.einsum("kli,kli->kl", sc, sc), np.inf)
+        self._neg_inv_w2 = -1.0 / (self._widths * self._widths)
 
     @property
     def n_units(self) -> np.ndarray:
-        return self.active.sum(axis=1)
+        return self._active.sum(axis=0)
 
     def delta(self, t: float) -> float:
         r = self.ran
         return max(r.delta_min, r.delta_max * float(np.exp(-t / r.delta_tau)))
 
     def features(self, X: tuple) -> tuple[np.ndarray, np.ndarray]:
-        """(phi (lanes, used), nearest (lanes,)): see Rbfln.features.
+        """(phi (used, lanes), nearest (lanes,)): see Rbfln.features.
 
         The scaled squared distance is expanded, |sX|^2 - 2 sX.sC + |sC|^2, which needs no
-        (lanes, units, inputs) temporary: the distances differ from Rbfln's direct sum by
+        (units, lanes, inputs) temporary: the distances differ from Rbfln's direct sum by
         rounding only (relative 1e-16 of |sX|^2), far below every RAN threshold.
         """
         u = self.used
-        lanes = self.W.shape[0]
+        lanes = self.V.shape[0]
         if u == 0:
-            return np.zeros((lanes, 0)), np.full(lanes, np.inf)
-        sX = np.stack(X, axis=-1) * self.scale
-        d2 = np.einsum("li,lki->lk", sX, self.sc[:, :u])
+            return np.zeros((0, lanes)), np.full(lanes, np.inf)
+        sc, d2, tmp, phi = self._sc, self._d2[:u], self._tmp[:u], self._phi[:u]
+        s = [x * k for x, k in zip(X, self.scale)]
+        np.multiply(sc[0, :u], s[0], out=d2)
+        for i in range(1, N_INPUTS):
+            np.multiply(sc[i, :u], s[i], out=tmp)
+            d2 += tmp
         d2 *= -2.0
-        d2 += np.einsum("li,li->l", sX, sX)[:, None]
-        d2 += self.cc[:, :u]
+        d2 += s[0] * s[0] + s[1] * s[1] + s[2] * s[2] + s[3] * s[3]
+        d2 += self._cc[:u]
         np.maximum(d2, 0.0, out=d2)
-        active = self.active[:, :u]
-        w = self.widths[:, :u]
-        phi = np.exp(-d2 / (w * w)) * active
-        return phi, np.sqrt(np.where(active, d2, np.inf).min(axis=1))
+        nearest = np.sqrt(d2.min(axis=0))
+        np.multiply(d2, self._neg_inv_w2[:u], out=phi)
+        return np.exp(phi, out=phi), nearest
 
     def output(self, phi: np.ndarray, X: tuple) -> np.ndarray:
         V = self.V
-        return np.einsum("lk,lk->l", phi, self.W[:, :phi.shape[1]]) + V[:, 0] + V[:, 1] * X[0] + V[:, 2] * X[1] + V[:, 3] * X[2] + V[:, 4] * X[3]
+        return np.einsum("kl,kl->l", phi, self._W[:phi.shape[0]]) + V[:, 0] + V[:, 1] * X[0] + V[:, 2] * X[1] + V[:, 3] * X[2] + V[:, 4] * X[3]
 
     def learn(self, phi, X, s, gain_w, gain_v, eta, lam, dt, enabled) -> None:
-        u = phi.shape[1]
-        off = ~np.asarray(enabled)
+        u = phi.shape[0]
+        on = np.asarray(enabled)
         gw, gv = dt * gain_w * s, dt * gain_v * s
-        W = (1.0 - dt * eta) * self.W[:, :u] + gw[:, None] * phi
+        W, step = self._tmp[:u], self._tmp2[:u]
+        np.multiply(self._W[:u], 1.0 - dt * eta, out=W)
+        np.multiply(phi, gw, out=step)
+        W += step
         V = (1.0 - dt * lam) * self.V
         V[:, 0] += gv
         for i in range(N_INPUTS):
             V[:, i + 1] += gv * X[i]
-        if off.any():
-            W[off], V[off] = self.W[:, :u][off], self.V[off]
-        self.W[:, :u], self.V = W, V
+        np.copyto(self._W[:u], W, where=np.broadcast_to(on, W.shape))
+        self.V = np.where(on[:, None], V, self.V)
 
     def grow(self, X, nearest, error, t, enabled) -> None:
         r = self.ran
         delta = self.delta(t)
-        free = ~self.active
-        add = enabled & (np.abs(error) > r.e_min) & (nearest > delta) & free.any(axis=1)
+        free = ~self._active
+        add = enabled & (np.abs(error) > r.e_min) & (nearest > delta) & free.any(axis=0)
         if not add.any():
             return
         lanes = np.flatnonzero(add)
-        slots = np.argmax(free[lanes], axis=1)
-        self.centres[lanes, slots] = np.stack(X, axis=-1)[lanes]
-        self.sc[lanes, slots] = self.centres[lanes, slots] * self.scale
-        self.cc[lanes, slots] = np.einsum("li,li->l", self.sc[lanes, slots], self.sc[lanes, slots])
+        slots = np.argmax(free[:, lanes], axis=0)
+        centre = np.stack(X, axis=-1)[lanes]
+        self._centres[slots, lanes] = centre
+        sc = centre * self.scale
+        self._sc[:, slots, lanes] = sc.T
+        self._cc[slots, lanes] = np.einsum("li,li->l", sc, sc)
         d = nearest[lanes]
-        self.widths[lanes, slots] = r.kappa * np.where(np.isfinite(d), d, delta)
-        self.W[lanes, slots] = error[lanes]
-        self.active[lanes, slots] = True
-        self.idle_steps[lanes, slots] = 0
+        width = r.kappa * np.where(np.isfinite(d), d, delta)
+        self._widths[slots, lanes] = width
+        self._neg_inv_w2[slots, lanes] = -1.0 / (width * width)
+        self._W[slots, lanes] = error[lanes]
+        self._active[slots, lanes] = True
+        self._idle[slots, lanes] = 0
         self.added[lanes] += 1
         self.used = max(self.used, int(slots.max()) + 1)
 
@@ -149,21 +179,24 @@ class BatchRbfln:
         u = self.used
         if u == 0:
             return
-        active = self.active[:, :u]
-        if phi.shape[1] < u:  # units added after phi was computed contribute nothing this step
-            phi = np.pad(phi, ((0, 0), (0, u - phi.shape[1])))
-        contribution = np.abs(self.W[:, :u] * phi)
-        bound = self.ran.prune_threshold * contribution.max(axis=1, keepdims=True)
-        on = active & np.asarray(enabled).reshape(-1, 1)
-        idle = self.idle_steps[:, :u]
-        np.copyto(idle, (idle + 1) * (contribution <= bound), where=on)
+        active = self._active[:u]
+        if phi.shape[0] < u:  # units added after phi was computed contribute nothing this step
+            phi = np.pad(phi, ((0, u - phi.shape[0]), (0, 0)))
+        contribution = np.multiply(self._W[:u], phi, out=self._tmp[:u])
+        np.abs(contribution, out=contribution)
+        idle_now = contribution <= self.ran.prune_threshold * contribution.max(axis=0)  # with a peak of 0 every unit is idle
+        on = active & np.asarray(enabled)
+        idle = self._idle[:u]
+        np.add(idle, on & idle_now, out=idle, casting="unsafe")  # one more idle step
+        np.copyto(idle, 0, where=on & ~idle_now)  # contributed: the count starts again
         drop = on & (idle >= self.ran.prune_window)
         if drop.any():
             active[drop] = False
-            self.W[:, :u][drop] = 0.0
+            self._W[:u][drop] = 0.0
+            self._cc[:u][drop] = np.inf
             idle[drop] = 0
-            self.pruned += drop.sum(axis=1)
-            still = np.flatnonzero(self.active.any(axis=0))
+            self.pruned += drop.sum(axis=0)
+            still = np.flatnonzero(self._active.any(axis=1))
             self.used = int(still[-1]) + 1 if still.size else 0
 
 
