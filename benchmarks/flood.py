@@ -1,17 +1,19 @@
 """Recorder throughput: publish JointState at a fixed rate into the stack's mcap_recorder, count what the bag holds.
 
-    flood.py --rate 20000 --seconds 2 --bag /tmp/flood [--publishers 2]   # prints {"sent", "recorded", "achieved"} as JSON
+    flood.py --rate 20000 --seconds 2 --bag /tmp/flood [--publishers 2]   # prints {"sent", "recorded", "achieved", "recorder_cpu_us_per_msg"} as JSON
 
 The recorder runs as its own process, as in the graph (reliable, its default queue depth). Each
-publisher is a process of its own (one rclpy publisher tops out near 35000 msg/s here, below
-the recorder); all wait for the match, start at one agreed time and send rate / publishers
+publisher is a process of its own that sends CDR bytes built as the nodes build them; all wait for the match, start at one agreed time and send rate / publishers
 messages per second, paced in a busy loop. Then the recorder is stopped with SIGINT, as `hfc
-run` does, and the messages in the MCAP file are counted.
+run` does, and the messages in the MCAP file are counted. The recorder's CPU time over the
+flood (user + system, from /proc), per message recorded, says what one core of its own would
+sustain, whatever the publishers, which share the two cores with it, can offer.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -28,6 +30,8 @@ def publish(rate: float, count: int, start: float, first_stamp: int) -> dict:
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
+    from hybrid_force_control.messages import joint_state
+
     rclpy.init()
     try:
         node = rclpy.create_node(f"flood_{first_stamp}")
@@ -36,9 +40,7 @@ def publish(rate: float, count: int, start: float, first_stamp: int) -> dict:
             rclpy.spin_once(node, timeout_sec=0.05)
             if time.time() > start + 30.0:
                 raise RuntimeError("the recorder did not subscribe")
-        msg = JointState()
-        msg.name = ["joint1", "joint2"]
-        msg.position, msg.velocity, msg.effort = [0.1, 0.2], [0.3, 0.4], [0.5, 0.6]
+        names, values = ("joint1", "joint2"), (0.1, 0.2)
         while time.time() < start:
             time.sleep(0.001)
         t0 = time.perf_counter()
@@ -46,13 +48,18 @@ def publish(rate: float, count: int, start: float, first_stamp: int) -> dict:
             target = t0 + i / rate
             while time.perf_counter() < target:
                 pass
-            msg.header.stamp.sec = first_stamp + i
-            pub.publish(msg)
+            pub.publish(joint_state((first_stamp + i) * 1_000_000_000, names, values, values, values))  # CDR bytes, as the nodes send
         seconds = time.perf_counter() - t0
         time.sleep(1.0)  # for the last messages to be taken before this writer goes
         return {"sent": count, "seconds": seconds}
     finally:
         rclpy.try_shutdown()
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU time of process pid so far, s."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,7 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     pubs = [subprocess.Popen([sys.executable, __file__, "--child", str(args.rate / args.publishers), str(per), repr(start), "--first-stamp", str(i * per)],
                              stdout=subprocess.PIPE, text=True) for i in range(args.publishers)]
     try:
+        time.sleep(max(start - time.time(), 0.0))
+        cpu_start = cpu_s(rec.pid)
         results = [json.loads(p.communicate(timeout=120)[0].strip().splitlines()[-1]) for p in pubs]
+        cpu = cpu_s(rec.pid) - cpu_start  # the publishers waited 1 s for the recorder to take the last messages
     finally:
         for p in pubs:
             if p.poll() is None:
@@ -97,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
         with path.open("rb") as fh:
             recorded += sum(1 for _ in make_reader(fh).iter_messages(topics=[TOPIC]))
     sent = sum(r["sent"] for r in results)
-    print(json.dumps({"sent": sent, "recorded": recorded, "achieved": sent / max(r["seconds"] for r in results)}))
+    print(json.dumps({"sent": sent, "recorded": recorded, "achieved": sent / max(r["seconds"] for r in results),
+                      "recorder_cpu_us_per_msg": 1e6 * cpu / max(recorded, 1)}))
     return 0
 
 

@@ -1,6 +1,8 @@
 """Zero-compute lockstep floor: the stack's topology and message types with empty callbacks.
 
-A sim publishes /clock, /joint_states, /ft_sensor/wrench and /ee_pose for step k; a position
+A sim publishes /joint_states, /ft_sensor/wrench and /ee_pose for step k, and /clock every
+clock_period (as the stack's sim, SimParams.clock_at); every node runs on use_sim_time, so
+takes /clock as the stack's nodes do; a position
 responder answers /joint_states with a JointState torque on /position_controller/torque; a
 force responder answers with /force_controller/torque and /force_controller/state once it has
 both the state and the wrench of step k; a mixer pairs the two torques by stamp and publishes
@@ -8,10 +10,12 @@ both the state and the wrench of step k; a mixer pairs the two torques by stamp 
 optional recorder subscribes to all eight topics and drops what it takes. Nothing is computed:
 what is left is rclpy, serialisation and DDS, the floor that the stack's own rate is divided by.
 
-    floor.py run [--steps N] [--composed] [--executor single|events] [--recorder]   # prints JSON
+    floor.py run [--steps N] [--composed] [--executor single|events] [--recorder] [--with-sim mixer]   # prints JSON
 
 The nodes spin the executor the stack's nodes use (events: the EventsExecutor, always with a
-finite timeout); the recorder a SingleThreadedExecutor, like the stack's recorder.
+finite timeout); the recorder a SingleThreadedExecutor that takes its messages in batches, like
+the stack's recorder. --with-sim mixer runs the mixer in the sim's process, the floor of `hfc run
+--group sim_node,torque_mixer`.
     floor.py role NAME [--steps N]                                                  # one process
 """
 from __future__ import annotations
@@ -31,57 +35,52 @@ def build(role: str, context, steps: int, done):
     """The node of one role; the sim resolves `done` with its measured steps/s."""
     from geometry_msgs.msg import PoseStamped, WrenchStamped
     from rclpy.node import Node
+    from rclpy.parameter import Parameter
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
     from hybrid_force_control import messages as m
+    from sim_node.simulator import SimParams
 
-    node = Node(f"floor_{role}", context=context)
+    node = Node(f"floor_{role}", context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
+    clock_at = SimParams().clock_at
     qos = m.QOS
     names = ["joint1", "joint2"]
 
-    def torque_of(stamp) -> JointState:
-        msg = JointState()
-        msg.header.stamp = stamp
-        msg.name = names
-        msg.effort = [0.0, 0.0]
-        return msg
-
+    zeros, state_zeros = (0.0, 0.0), [0.0] * len(m.STATE_NAMES)
+    # Messages go as the stack sends them: built as CDR bytes, taken raw, read for the stamp only.
     if role == "position":
         pub = node.create_publisher(JointState, m.TOPIC_TAU_P, qos)
-        node.create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda msg: pub.publish(torque_of(msg.header.stamp)), qos)
+        node.create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda data: pub.publish(m.torque(m.cdr_stamp_ns(data), names, zeros)), qos, raw=True)
     elif role == "force":
         pub = node.create_publisher(JointState, m.TOPIC_TAU_F, qos)
         state_pub = node.create_publisher(JointState, m.TOPIC_FORCE_STATE, qos)
         pending: dict = {}
 
-        def take(kind: str, msg) -> None:
-            key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-            pending.setdefault(key, set()).add(kind)
-            if len(pending[key]) == 2:
-                del pending[key]
-                pub.publish(torque_of(msg.header.stamp))
-                state = JointState()
-                state.header.stamp = msg.header.stamp
-                state.name = list(m.STATE_NAMES)
-                state.position = [0.0] * len(m.STATE_NAMES)
-                state_pub.publish(state)
+        def take(kind: str, data: bytes) -> None:
+            t_ns = m.cdr_stamp_ns(data)
+            pending.setdefault(t_ns, set()).add(kind)
+            if len(pending[t_ns]) == 2:
+                del pending[t_ns]
+                pub.publish(m.torque(t_ns, names, zeros))
+                state_pub.publish(m.joint_state_cdr(t_ns, m.STATE_NAMES, state_zeros, (), ()))
 
-        node.create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda msg: take("q", msg), qos)
-        node.create_subscription(WrenchStamped, m.TOPIC_WRENCH, lambda msg: take("f", msg), qos)
+        node.create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda data: take("q", data), qos, raw=True)
+        node.create_subscription(WrenchStamped, m.TOPIC_WRENCH, lambda data: take("f", data), qos, raw=True)
     elif role == "mixer":
         pub = node.create_publisher(JointState, m.TOPIC_COMMAND, qos)
-        halves: dict = {}
+        halves: set = set()
 
-        def pair(msg) -> None:
-            key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-            if halves.pop(key, None) is None:
-                halves[key] = msg
+        def pair(data: bytes) -> None:
+            t_ns = m.cdr_stamp_ns(data)
+            if t_ns in halves:
+                halves.discard(t_ns)
+                pub.publish(m.torque(t_ns, names, zeros))
             else:
-                pub.publish(torque_of(msg.header.stamp))
+                halves.add(t_ns)
 
-        node.create_subscription(JointState, m.TOPIC_TAU_P, pair, qos)
-        node.create_subscription(JointState, m.TOPIC_TAU_F, pair, qos)
+        node.create_subscription(JointState, m.TOPIC_TAU_P, pair, qos, raw=True)
+        node.create_subscription(JointState, m.TOPIC_TAU_F, pair, qos, raw=True)
     elif role == "recorder":
         for topic, kind in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState), (m.TOPIC_WRENCH, WrenchStamped),
                             (m.TOPIC_EE_POSE, PoseStamped), (m.TOPIC_TAU_P, JointState), (m.TOPIC_TAU_F, JointState),
@@ -93,23 +92,16 @@ def build(role: str, context, steps: int, done):
         state = {"k": 0, "t0": None}
 
         def publish(k: int) -> None:
-            stamp = m.to_time(k * 1_000_000)
-            pubs[m.TOPIC_CLOCK].publish(m.clock(k * 1_000_000))
-            js = JointState()
-            js.header.stamp = stamp
-            js.name = names
-            js.position, js.velocity, js.effort = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
-            pubs[m.TOPIC_JOINT_STATES].publish(js)
-            w = WrenchStamped()
-            w.header.stamp = stamp
-            pubs[m.TOPIC_WRENCH].publish(w)
-            p = PoseStamped()
-            p.header.stamp = stamp
-            pubs[m.TOPIC_EE_POSE].publish(p)
+            t_ns = k * 1_000_000
+            if clock_at(k):
+                pubs[m.TOPIC_CLOCK].publish(m.clock(t_ns))
+            pubs[m.TOPIC_JOINT_STATES].publish(m.joint_state(t_ns, names, zeros, zeros, zeros))
+            pubs[m.TOPIC_WRENCH].publish(m.wrench(t_ns, zeros))
+            pubs[m.TOPIC_EE_POSE].publish(m.ee_pose(t_ns, zeros, zeros))
 
-        def command(msg) -> None:
+        def command(data: bytes) -> None:
             k = state["k"] + 1
-            if m.stamp_ns(msg) != state["k"] * 1_000_000:
+            if m.cdr_stamp_ns(data) != state["k"] * 1_000_000:
                 return
             state["k"] = k
             if k == WARMUP:
@@ -119,7 +111,7 @@ def build(role: str, context, steps: int, done):
                 return
             publish(k)
 
-        node.create_subscription(JointState, m.TOPIC_COMMAND, command, qos)
+        node.create_subscription(JointState, m.TOPIC_COMMAND, command, qos, raw=True)
         seen = {"k": -1}
 
         def resend() -> None:  # a step lost while discovery settles is published again
@@ -177,6 +169,14 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool) -> float |
             while not done.done():  # finite timeouts: see hybrid_force_control.ros_params.spin_until
                 ex.spin_until_future_complete(done, timeout_sec=3600.0)
             return done.result()
+        if roles == ["recorder"]:  # as the stack's recorder process: a wake-up, BATCH_S, then everything queued
+            from hybrid_force_control.mcap_recorder_node import BATCH_S
+            from hybrid_force_control.ros_params import take_waiting
+
+            while context.ok():
+                ex.spin_once(timeout_sec=0.05)
+                time.sleep(BATCH_S)
+                take_waiting(nodes["recorder"])
         while context.ok():
             ex.spin_until_future_complete(Future(), timeout_sec=3600.0)
         return None
@@ -184,17 +184,17 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool) -> float |
         rclpy.try_shutdown(context=context)
 
 
-def run(steps: int, composed: bool, executor: str, recorder: bool) -> float:
-    """Steps per second of the floor graph: one process per node, or all in this one."""
+def run(steps: int, composed: bool, executor: str, recorder: bool, with_sim: tuple[str, ...] = ()) -> float:
+    """Steps per second of the floor graph: one process per node (those in with_sim in the sim's), or all in this one."""
     roles = [r for r in ROLES if recorder or r != "recorder"]
     if composed:
         return spin(roles, executor, steps, recorder)
     env = dict(os.environ)
     # The stack's recorder spins a SingleThreadedExecutor whatever the nodes use; so does the floor's.
     procs = [subprocess.Popen([sys.executable, __file__, "role", r, "--executor", "single" if r == "recorder" else executor], env=env)
-             for r in roles if r != "sim"]
+             for r in roles if r != "sim" and r not in with_sim]
     try:
-        out = subprocess.run([sys.executable, __file__, "role", "sim", "--steps", str(steps), "--executor", executor,
+        out = subprocess.run([sys.executable, __file__, "role", "sim", *with_sim, "--steps", str(steps), "--executor", executor,
                               *(["--recorder"] if recorder else [])], env=env, capture_output=True, text=True, timeout=600, check=True)
         return float(out.stdout.strip().splitlines()[-1])
     finally:
@@ -215,17 +215,18 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--composed", action="store_true")
     r.add_argument("--executor", choices=("single", "events"), default="single")
     r.add_argument("--recorder", action="store_true")
+    r.add_argument("--with-sim", action="append", default=[], choices=[x for x in ROLES if x not in ("sim", "recorder")], help="a role that runs in the sim's process")
     one = sub.add_parser("role")
-    one.add_argument("role", choices=ROLES)
+    one.add_argument("role", nargs="+", choices=ROLES)
     one.add_argument("--steps", type=int, default=3000)
     one.add_argument("--executor", choices=("single", "events"), default="single")
     one.add_argument("--recorder", action="store_true")
     args = parser.parse_args(argv)
     if args.cmd == "run":
-        print(json.dumps({"steps_per_s": run(args.steps, args.composed, args.executor, args.recorder)}))
+        print(json.dumps({"steps_per_s": run(args.steps, args.composed, args.executor, args.recorder, tuple(args.with_sim))}))
         return 0
     try:
-        rate = spin([args.role], args.executor, args.steps, args.recorder)
+        rate = spin(args.role, args.executor, args.steps, args.recorder)
     except KeyboardInterrupt:
         return 0
     if rate is not None:

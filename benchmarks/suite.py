@@ -8,10 +8,13 @@ so each figure comes with the floor or reference measured beside it.
    Python float multiply-add (the interpreter's own unit of cost).
 2. batched engine: N runs of the paper RBFLN-HJI scenario with varied plants, over every core.
 3. lockstep over DDS, one process per node, with the recorder: steps/s, and the zero-compute
-   floor (benchmarks/floor.py, same topology and message types) measured right after it.
+   floor (benchmarks/floor.py, same topology and message types) measured right after it; then
+   the same with sim_node and torque_mixer in one process (`--group`), against that floor.
 4. composed (`hfc run --composed`): the same in one process, and the floor in one process.
 5. real time at 1 kHz: cycle jitter, command age and deadline misses, as the sim reports them.
-6. recorder: the highest lossless rate into MCAP of the rates tried, against the graph's need.
+6. recorder: the highest lossless rate into MCAP of the rates tried, against the graph's need
+   (the faster lockstep graph's messages per second); and the recorder's CPU time per message
+   at that rate, i.e. the rate one core of its own would sustain.
 7. memory: peak RSS of every node process of the lockstep run.
 """
 from __future__ import annotations
@@ -39,7 +42,8 @@ BLOCK = re.compile(r"(<!-- benchmark: make bench -->\n)(.*?)(<!-- end benchmark 
 PAPER = ROOT / "config" / "paper_rbfln_hji.yaml"
 PD = ROOT / "config" / "paper_pd.yaml"
 NODES = ("sim_node", "position_controller", "force_controller", "torque_mixer", "mcap_recorder")
-TOPICS_PER_STEP = 8  # /clock, /joint_states, wrench, pose, two torques, force state, command
+TOPICS_PER_STEP = 7 + 1 / 10  # /joint_states, wrench, pose, two torques, force state, command; /clock every 10th step
+GROUP = "sim_node,torque_mixer"
 
 
 def machine() -> str:
@@ -116,9 +120,10 @@ def rss_of_nodes() -> dict[str, int]:
     return out
 
 
-def graph(tmp: Path, duration: float) -> dict:
-    bag = tmp / "graph"
-    proc = subprocess.Popen([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json"], stdout=subprocess.PIPE, text=True)
+def graph(tmp: Path, duration: float, grouped: bool = False) -> dict:
+    bag = tmp / ("grouped" if grouped else "graph")
+    group = ["--group", GROUP] if grouped else []
+    proc = subprocess.Popen([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json", *group], stdout=subprocess.PIPE, text=True)
     peak: dict[str, int] = {}
     while proc.poll() is None:
         for name, kb in rss_of_nodes().items():
@@ -126,8 +131,9 @@ def graph(tmp: Path, duration: float) -> dict:
         time.sleep(0.2)
     if proc.returncode != 0:
         raise RuntimeError("hfc run failed")
-    rate = steps_per_s(bag.with_name("graph.logs") / "sim_node.log")
-    floor = floor_rate(composed=False, executor="events")  # the executor the nodes spin (ros_params.spin_until)
+    log = "+".join(reversed(GROUP.split(","))) if grouped else "sim_node"  # a group's log is named in start order
+    rate = steps_per_s(bag.with_name(bag.name + ".logs") / f"{log}.log")
+    floor = floor_rate(composed=False, executor="events", with_sim=["mixer"] if grouped else [])  # the executor the nodes spin
     return {"steps_per_s": rate, "floor_steps_per_s": floor, "ratio": rate / floor, "rss_kB": peak}
 
 
@@ -139,8 +145,9 @@ def composed(tmp: Path, duration: float) -> dict:
     return {"steps_per_s": rate, "floor_steps_per_s": floor, "ratio": rate / floor}
 
 
-def floor_rate(composed: bool, executor: str) -> float:
+def floor_rate(composed: bool, executor: str, with_sim: list[str] = ()) -> float:
     args = [sys.executable, str(ROOT / "benchmarks" / "floor.py"), "run", "--steps", "3000", "--recorder", "--executor", executor]
+    args += [a for role in with_sim for a in ("--with-sim", role)]
     out = subprocess.run(args + (["--composed"] if composed else []), check=True, capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])["steps_per_s"]
 
@@ -165,17 +172,18 @@ def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
 def recorder(tmp: Path, rates: list[int], seconds: float) -> dict:
     """The highest of `rates` (messages/s of JointState) that the recorder takes without a loss."""
     script = ROOT / "benchmarks" / "flood.py"
-    best, tried = 0, []
+    best, cpu_us, tried = 0, None, []
     for rate in rates:
         out = subprocess.run([sys.executable, str(script), "--rate", str(rate), "--seconds", str(seconds), "--bag", str(tmp / f"flood_{rate}")],
                              capture_output=True, text=True, timeout=300)
         result = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else {"sent": 0, "recorded": 0, "achieved": 0}
         tried.append({"rate": rate, **result})
         if result["sent"] and result["recorded"] == result["sent"]:
-            best = max(best, int(result["achieved"]))
+            if result["achieved"] > best:
+                best, cpu_us = int(result["achieved"]), result["recorder_cpu_us_per_msg"]
         else:
             break
-    return {"lossless_msgs_per_s": best, "tried": tried}
+    return {"lossless_msgs_per_s": best, "cpu_us_per_msg": cpu_us if best else None, "tried": tried}
 
 
 def table(r: dict) -> str:
@@ -196,6 +204,9 @@ def table(r: dict) -> str:
     g = r["graph"]
     lines.append(f"| lockstep, 5 processes + recorder | {g['steps_per_s']:.0f} steps/s | floor {g['floor_steps_per_s']:.0f} steps/s | "
                  f"{g['ratio']:.2f} | ≥ 0.8; ≥ 1000 steps/s |")
+    gg = r["graph_grouped"]
+    lines.append(f"| lockstep, 4 processes (`--group {GROUP}`) + recorder | {gg['steps_per_s']:.0f} steps/s | floor {gg['floor_steps_per_s']:.0f} steps/s | "
+                 f"{gg['ratio']:.2f} | ≥ 0.8; ≥ 1000 steps/s |")
     c = r["composed"]
     lines.append(f"| composed, one process + recorder | {c['steps_per_s']:.0f} steps/s | floor {c['floor_steps_per_s']:.0f} steps/s | "
                  f"{c['ratio']:.2f} | ≥ 3000 steps/s |")
@@ -208,9 +219,13 @@ def table(r: dict) -> str:
         else:
             lines.append(f"| {label} | did not complete{' (diverged)' if rt['diverged'] else ''} | | | p99 jitter < 0.5 ms |")
     rec = r["recorder"]
-    need = g["steps_per_s"] * TOPICS_PER_STEP
+    need = max(g["steps_per_s"], gg["steps_per_s"]) * TOPICS_PER_STEP
     lines.append(f"| recorder, lossless into MCAP | {rec['lossless_msgs_per_s']:.0f} msg/s | graph's need {need:.0f} msg/s | "
                  f"{rec['lossless_msgs_per_s'] / need:.1f} | ≥ 10 |")
+    if rec.get("cpu_us_per_msg"):
+        per_core = 1e6 / rec["cpu_us_per_msg"]
+        lines.append(f"| recorder, CPU per message at that rate | {rec['cpu_us_per_msg']:.1f} µs: {per_core:.0f} msg/s on a core of its own | "
+                     f"graph's need {need:.0f} msg/s | {per_core / need:.1f} | ≥ 10 |")
     rss = g["rss_kB"]
     lines.append("| memory, peak RSS per node | " + ", ".join(f"{n} {rss.get(n, 0) / 1024:.0f} MB" for n in NODES) + " | | | |")
     return "\n".join(lines) + "\n"
@@ -230,10 +245,11 @@ def main(argv: list[str] | None = None) -> int:
             ("offline", lambda: offline(1 if args.quick else 3)),
             ("batched", lambda: batched(200 if args.quick else 1000)),
             ("graph", lambda: graph(tmp, duration)),
+            ("graph_grouped", lambda: graph(tmp, duration, grouped=True)),
             ("composed", lambda: composed(tmp, duration)),
             ("realtime_composed", lambda: realtime(tmp, min(duration, 5.0), True)),
             ("realtime_graph", lambda: realtime(tmp, min(duration, 5.0), False)),
-            ("recorder", lambda: recorder(tmp, [5000, 10000, 20000, 40000, 80000], 2.0)),
+            ("recorder", lambda: recorder(tmp, [10000, 20000, 40000, 80000, 120000, 160000], 2.0)),
         ]
         for i, (name, fn) in enumerate(steps, 1):
             print(f"[{i}/{len(steps)}] {name} ...", file=sys.stderr, flush=True)

@@ -28,17 +28,17 @@ from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import take_waiting
 
 # The default executor, measured with benchmarks/composed_executors.py on this project's 2-core
-# machine (shared, load average 1.3-2.3 during the measurement): paper scenario
+# machine (shared, load average 0.6-1.0 during the measurement): paper scenario
 # config/paper_rbfln_hji.yaml, 10 s, 10 000 lockstep steps, steps/s, median (range) of 3 runs:
 #   executor                       no bag              --bag (recorder in the loop)
-#   events  (EventsExecutor)       1898 (1721-2058)    1111 (482-1602)
-#   single  (SingleThreaded)        458 (368-471)       271 (166-273)
-# The EventsExecutor is 4x faster either way. With either, the recorded bag equals the offline
+#   events  (EventsExecutor)       6046 (4264-6107)    3744 (3616-3780)
+#   single  (SingleThreaded)        680 (654-715)       422 (385-436)
+# The EventsExecutor is about 9x faster either way. With either, the recorded bag equals the offline
 # engine's message for message (test/test_composed.py). The SingleThreadedExecutor rebuilds its
 # wait set of every entity of the five nodes (parameter services, /clock subscriptions, timers)
 # at every wait, which in lockstep is nearly every callback; the EventsExecutor is woken per
-# event. The SingleThreadedExecutor also missed wake-ups (see ros_params.take_waiting): once in the
-# 10 s runs above a command sat unseen until the sim's resend_period (0.5 s) ran out.
+# event. The SingleThreadedExecutor has also missed wake-ups (see ros_params.take_waiting): in an
+# earlier measurement a command once sat unseen until the sim's resend_period (0.5 s) ran out.
 EXECUTORS = ("events", "single")
 DEFAULT_EXECUTOR = "events"
 SPIN_SLICE_S = 0.1  # s of wall time between progress reports, and per spin call of the SingleThreadedExecutor
