@@ -174,9 +174,15 @@ def recorder(tmp: Path, rates: list[int], seconds: float) -> dict:
     script = ROOT / "benchmarks" / "flood.py"
     best, cpu_us, tried = 0, None, []
     for rate in rates:
-        out = subprocess.run([sys.executable, str(script), "--rate", str(rate), "--seconds", str(seconds), "--bag", str(tmp / f"flood_{rate}")],
-                             capture_output=True, text=True, timeout=300)
-        result = json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else {"sent": 0, "recorded": 0, "achieved": 0}
+        for attempt in range(2):  # a run that fails (rather than loses messages) is tried once more, and both are kept
+            out = subprocess.run([sys.executable, str(script), "--rate", str(rate), "--seconds", str(seconds), "--bag", str(tmp / f"flood_{rate}_{attempt}")],
+                                 capture_output=True, text=True, timeout=300)
+            if out.returncode == 0:
+                result = json.loads(out.stdout.strip().splitlines()[-1])
+                break
+            result = {"sent": 0, "recorded": 0, "achieved": 0, "error": (out.stderr.strip().splitlines() or ["no output"])[-1][:300]}
+            if attempt == 0:
+                tried.append({"rate": rate, **result})
         tried.append({"rate": rate, **result})
         if result["sent"] and result["recorded"] == result["sent"]:
             if result["achieved"] > best:

@@ -60,9 +60,9 @@ def check_values(values: Sequence[float], length: int, limit: float) -> str | No
     """Reason to reject a value array, or None."""
     if len(values) != length:
         return "wrong_length"
-    if not all(math.isfinite(v) for v in values):
+    if not all(map(math.isfinite, values)):  # map over builtins: no generator frame per message
         return "non_finite"
-    if any(abs(v) > limit for v in values):
+    if values and max(map(abs, values)) > limit:
         return "magnitude"
     return None
 
