@@ -4,7 +4,7 @@
 
 The recorder runs as its own process, as in the graph (reliable, its default queue depth). Each
 publisher is a process of its own that sends CDR bytes built as the nodes build them; all wait for the match, start at one agreed time and send rate / publishers
-messages per second, paced in a busy loop. Then the recorder is stopped with SIGINT, as `hfc
+messages per second, paced by sleeping whenever a millisecond ahead. Then the recorder is stopped with SIGINT, as `hfc
 run` does, and the messages in the MCAP file are counted. The recorder's CPU time over the
 flood (user + system, from /proc), per message recorded, says what one core of its own would
 sustain, whatever the publishers, which share the two cores with it, can offer.
@@ -45,9 +45,9 @@ def publish(rate: float, count: int, start: float, first_stamp: int) -> dict:
             time.sleep(0.001)
         t0 = time.perf_counter()
         for i in range(count):
-            target = t0 + i / rate
-            while time.perf_counter() < target:
-                pass
+            ahead = t0 + i / rate - time.perf_counter()
+            if ahead > 0.001:  # paced by sleeping, in bursts of a millisecond: no busy loop that takes the recorder's CPU
+                time.sleep(ahead)
             pub.publish(joint_state((first_stamp + i) * 1_000_000_000, names, values, values, values))  # CDR bytes, as the nodes send
         seconds = time.perf_counter() - t0
         time.sleep(1.0)  # for the last messages to be taken before this writer goes

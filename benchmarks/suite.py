@@ -255,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
             ("composed", lambda: composed(tmp, duration)),
             ("realtime_composed", lambda: realtime(tmp, min(duration, 5.0), True)),
             ("realtime_graph", lambda: realtime(tmp, min(duration, 5.0), False)),
-            ("recorder", lambda: recorder(tmp, [10000, 20000, 40000, 80000, 120000, 160000], 2.0)),
+            ("recorder", lambda: recorder(tmp, [10000, 20000, 30000, 40000, 50000, 60000], 2.0)),
         ]
         for i, (name, fn) in enumerate(steps, 1):
             print(f"[{i}/{len(steps)}] {name} ...", file=sys.stderr, flush=True)
