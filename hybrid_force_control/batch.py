@@ -92,10 +92,10 @@ class BatchRbfln:
             self._scale_centres()
 
     def _scale_centres(self) -> None:
-        """What features() uses: the scaled centres sC, input-first (inputs, units, lanes), their
-        |sC|^2 (inf for a free slot) and -1 / width^2."""
+        """What features() uses: -2 sC, the scaled centres times -2 (exact in floating point),
+        input-first (inputs, units, lanes); |sC|^2 (inf for a free slot); and -1 / width^2."""
         sc = self._centres * self.scale
-        self._sc = np.ascontiguousarray(sc.transpose(2, 0, 1))
+        self._m2sc = np.ascontiguousarray(-2.0 * sc.transpose(2, 0, 1))
         self._cc = np.where(self._active, np.einsum("kli,kli->kl", sc, sc), np.inf)
         self._neg_inv_w2 = -1.0 / (self._widths * self._widths)
 
@@ -118,13 +118,9 @@ class BatchRbfln:
         lanes = self.V.shape[0]
         if u == 0:
             return np.zeros((0, lanes)), np.full(lanes, np.inf)
-        sc, d2, tmp, phi = self._sc, self._d2[:u], self._tmp[:u], self._phi[:u]
+        d2, phi = self._d2[:u], self._phi[:u]
         s = [x * k for x, k in zip(X, self.scale)]
-        np.multiply(sc[0, :u], s[0], out=d2)
-        for i in range(1, N_INPUTS):
-            np.multiply(sc[i, :u], s[i], out=tmp)
-            d2 += tmp
-        d2 *= -2.0
+        np.einsum("iul,il->ul", self._m2sc[:, :u], np.stack(s), out=d2)
         d2 += s[0] * s[0] + s[1] * s[1] + s[2] * s[2] + s[3] * s[3]
         d2 += self._cc[:u]
         np.maximum(d2, 0.0, out=d2)
@@ -163,7 +159,7 @@ class BatchRbfln:
         centre = np.stack(X, axis=-1)[lanes]
         self._centres[slots, lanes] = centre
         sc = centre * self.scale
-        self._sc[:, slots, lanes] = sc.T
+        self._m2sc[:, slots, lanes] = -2.0 * sc.T
         self._cc[slots, lanes] = np.einsum("li,li->l", sc, sc)
         d = nearest[lanes]
         width = r.kappa * np.where(np.isfinite(d), d, delta)
