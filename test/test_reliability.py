@@ -233,6 +233,11 @@ def test_position_controller_rejects_each_bad_joint_state_and_counts_it():
             t += DT_NS
             exchange(p, tau, lambda: (js.publish(joint_state(t, **kwargs)), js.publish(joint_state(t))), [t], label)
         count_cases(JOINT_STATE_CASES, topic, counts)
+        # Bytes that are no JointState (a serialized one cut short): rejected as malformed, no torque.
+        t += DT_NS
+        cut = m.joint_state(t, NAMES, Q, DQ, EFFORT)[:-5]
+        exchange(p, tau, lambda: (js.publish(cut), js.publish(joint_state(t))), [t], "a cut message")
+        counts[(topic, "malformed")] = 1
         # A stale stamp, long before the last accepted one.
         exchange(p, tau, lambda: (js.publish(joint_state(t - 10**9)), js.publish(joint_state(t + DT_NS))), [t + DT_NS], "a stale stamp")
         t += DT_NS
