@@ -7,7 +7,8 @@ responder answers /joint_states with a JointState torque on /position_controller
 force responder answers with /force_controller/torque and /force_controller/state once it has
 both the state and the wrench of step k; a mixer pairs the two torques by stamp and publishes
 /joint_torque_command; the sim publishes step k+1 when the command of step k arrives. An
-optional recorder subscribes to all eight topics and drops what it takes. Nothing is computed:
+optional recorder subscribes to all eight topics and drops what it takes; the sim's process also
+holds the stack's unspun watchdog subscriptions to both torques. Nothing is computed:
 what is left is rclpy, serialisation and DDS, the floor that the stack's own rate is divided by.
 
     floor.py run [--steps N] [--composed] [--executor single|events] [--recorder] [--with-sim mixer]   # prints JSON
@@ -90,6 +91,12 @@ def build(role: str, context, steps: int, done):
         pubs = {t: node.create_publisher(k, t, qos) for t, k in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState),
                                                                   (m.TOPIC_WRENCH, WrenchStamped), (m.TOPIC_EE_POSE, PoseStamped))}
         state = {"k": 0, "t0": None}
+        # The stack's sim watches both torques from a node that no executor spins (sim_node.node.WATCH_QOS).
+        from sim_node.node import WATCH_QOS
+
+        node.watch = Node("watchdog", namespace="/floor_sim", context=context, start_parameter_services=False)  # type: ignore[attr-defined]
+        for topic in (m.TOPIC_TAU_P, m.TOPIC_TAU_F):
+            node.watch.create_subscription(JointState, topic, lambda _data: None, WATCH_QOS, raw=True)  # type: ignore[attr-defined]
 
         def publish(k: int) -> None:
             t_ns = k * 1_000_000
