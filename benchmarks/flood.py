@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from mcap.reader import make_reader
 
-    from hybrid_force_control.graph import executable, ros_environment
+    from hybrid_force_control.graph import executable, ros_environment, stop_processes
 
     per = int(args.rate * args.seconds) // args.publishers
     start = time.time() + START_DELAY_S
@@ -94,14 +94,8 @@ def main(argv: list[str] | None = None) -> int:
         results = [json.loads(p.communicate(timeout=120)[0].strip().splitlines()[-1]) for p in pubs]
         cpu = cpu_s(rec.pid) - cpu_start  # the publishers waited 1 s for the recorder to take the last messages
     finally:
-        for p in pubs:
-            if p.poll() is None:
-                p.kill()
-        rec.send_signal(signal.SIGINT)
-        try:
-            rec.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            rec.kill()
+        stop_processes(pubs, signal.SIGKILL, timeout=5)
+        stop_processes([rec], timeout=60)  # SIGINT, as hfc run stops it: the bag is finalized
     recorded = 0
     for path in Path(args.bag).glob("*.mcap"):
         with path.open("rb") as fh:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -176,14 +177,11 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool) -> float |
             while not done.done():  # finite timeouts: see hybrid_force_control.ros_params.spin_until
                 ex.spin_until_future_complete(done, timeout_sec=3600.0)
             return done.result()
-        if roles == ["recorder"]:  # as the stack's recorder process: a wake-up, BATCH_S, then everything queued
-            from hybrid_force_control.mcap_recorder_node import BATCH_S
-            from hybrid_force_control.ros_params import take_waiting
+        if roles == ["recorder"]:  # as the stack's recorder process takes its messages
+            from hybrid_force_control.mcap_recorder_node import take_batch
 
             while context.ok():
-                ex.spin_once(timeout_sec=0.05)
-                time.sleep(BATCH_S)
-                take_waiting(nodes["recorder"])
+                take_batch(ex, nodes["recorder"])
         while context.ok():
             ex.spin_until_future_complete(Future(), timeout_sec=3600.0)
         return None
@@ -193,6 +191,8 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool) -> float |
 
 def run(steps: int, composed: bool, executor: str, recorder: bool, with_sim: tuple[str, ...] = ()) -> float:
     """Steps per second of the floor graph: one process per node (those in with_sim in the sim's), or all in this one."""
+    from hybrid_force_control.graph import stop_processes
+
     roles = [r for r in ROLES if recorder or r != "recorder"]
     if composed:
         return spin(roles, executor, steps, recorder)
@@ -205,13 +205,7 @@ def run(steps: int, composed: bool, executor: str, recorder: bool, with_sim: tup
                               *(["--recorder"] if recorder else [])], env=env, capture_output=True, text=True, timeout=600, check=True)
         return float(out.stdout.strip().splitlines()[-1])
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs, signal.SIGTERM, timeout=5)
 
 
 def main(argv: list[str] | None = None) -> int:

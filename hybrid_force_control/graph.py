@@ -35,6 +35,22 @@ def ros_environment() -> dict[str, str]:
     return env
 
 
+def stop_processes(procs: Sequence[subprocess.Popen], sig: int = signal.SIGINT, timeout: float = STOP_TIMEOUT_S) -> list[int]:
+    """Send sig to every process still running, in order; wait for all of them together for
+    up to timeout s, SIGKILL what has not exited; return their exit codes."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(sig)
+    deadline = time.monotonic() + timeout
+    for p in procs:
+        try:
+            p.wait(timeout=max(deadline - time.monotonic(), 0.1))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    return [p.returncode for p in procs]
+
+
 def executable(name: str, env: dict[str, str] | None = None) -> Path:
     """<prefix>/lib/hybrid_force_control/<name>, resolved as `ros2 run` resolves it."""
     env = env or ros_environment()
@@ -111,17 +127,8 @@ class Graph:
 
     def stop(self) -> dict[str, int]:
         """SIGINT every node still running, wait, kill what does not exit; return exit codes."""
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + STOP_TIMEOUT_S
-        for p in self.procs.values():
-            try:
-                p.wait(timeout=max(deadline - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        return {n: p.returncode for label, p in self.procs.items() for n in self.members[label]}
+        codes = stop_processes(list(self.procs.values()))
+        return {n: code for label, code in zip(self.procs, codes) for n in self.members[label]}
 
     def __enter__(self) -> Graph:
         return self

@@ -151,6 +151,14 @@ class McapRecorder(Node):
         return lines
 
 
+def take_batch(executor, node: Node) -> None:
+    """One wake-up of the recorder's process: wait for a message (at most 0.05 s), BATCH_S more,
+    then take everything queued in one go."""
+    executor.spin_once(timeout_sec=0.05)
+    time.sleep(BATCH_S)
+    take_waiting(node)
+
+
 def main(args: list[str] | None = None) -> int:
     # rclpy's own handlers would shut the context down at once and drop what is still queued;
     # these only ask the loop to stop, so the queues are drained into the bag first.
@@ -165,9 +173,7 @@ def main(args: list[str] | None = None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
-            time.sleep(BATCH_S)
-            take_waiting(node)  # the backlog of this wake-up, in one go
+            take_batch(executor, node)
         deadline = time.monotonic() + DRAIN_LIMIT_S
         while time.monotonic() - node.last_message_at < DRAIN_QUIET_S and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.02)

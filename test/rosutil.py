@@ -12,7 +12,7 @@ from typing import Callable, Iterator, Sequence
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
-from hybrid_force_control.graph import executable, ros_environment
+from hybrid_force_control.graph import executable, ros_environment, stop_processes
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
@@ -73,15 +73,7 @@ def processes(*procs: subprocess.Popen) -> Iterator[list[subprocess.Popen]]:
     try:
         yield plist
     finally:
-        for p in plist:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in plist:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_processes(plist)
 
 
 SIGINT_RUN_S = 100.0  # s of sim time: even a fast run (thousands of steps/s) is still going at the SIGINT

@@ -3,6 +3,7 @@ import csv
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -11,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from hybrid_force_control import sweep
+from hybrid_force_control.graph import stop_processes
 from hybrid_force_control.config import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -97,14 +99,7 @@ def dask_cluster(tmp_path):
                                        "--host", "127.0.0.1"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         yield address
     finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_processes(procs[::-1], signal.SIGTERM, timeout=20)  # the worker before the scheduler
 
 
 def test_dask_scheduler_gives_the_local_results(tmp_path, dask_cluster):
