@@ -36,9 +36,8 @@ class ForceControllerNode(Node):
         self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_TAU_F, m.QOS)
         self.state_pub = self.create_publisher(JointState, m.TOPIC_FORCE_STATE, m.QOS)
-        for i, (kind, read) in enumerate(((JointState, m.read_joint_state), (WrenchStamped, m.read_wrench))):
-            on_data = m.reading(read, functools.partial(self.arrived, i), functools.partial(self.diag.reject, INPUTS[i], "malformed"))
-            self.create_subscription(kind, INPUTS[i], on_data, m.QOS, raw=True)
+        for i, kind in enumerate((JointState, WrenchStamped)):
+            m.subscribe(self, kind, INPUTS[i], functools.partial(self.arrived, i))
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
     def reset(self) -> None:

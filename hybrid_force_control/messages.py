@@ -1,4 +1,4 @@
-"""Conversions between ROS messages and the core's numpy arrays; the only place that does them.
+"""Conversions between ROS messages and the core's values; the only place that does them.
 
 Topics of the graph and their types:
     /clock                      rosgraph_msgs/Clock
@@ -69,8 +69,7 @@ def cdr_stamp_ns(data: bytes) -> int:
 # --- The step's messages as CDR bytes ------------------------------------------------------------
 # The nodes publish the messages of every step as serialized bytes built here, and read the ones
 # they take from the raw bytes (subscriptions with raw=True), instead of through rclpy's message
-# classes: building a JointState object and publishing it cost ~12 us here, and taking one ~12 us,
-# against ~3 us each for bytes. The layout is XCDR1 (the ROS 2 default): a 4-byte encapsulation
+# classes (benchmarks/suite.py measures both ways, README "Performance"). The layout is XCDR1 (the ROS 2 default): a 4-byte encapsulation
 # header, then the fields, each aligned to its size counted from the end of that header.
 # test_messages checks both directions against rclpy's own serialization.
 CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
@@ -241,12 +240,12 @@ def read_joint_state(data: bytes) -> JointStateData:
     """
     known = _LAYOUTS.get(len(data))
     if known is not None and data[1] == 1 and data.startswith(known[0], 12):
-        head, tail, counts, header_end, names = known
+        head, tail, counts, frame_id, names = known
         v = tail.unpack_from(data, 12 + len(head))
         n0, n1 = counts[0], counts[1]
         if (v[0], v[1 + n0], v[2 + n0 + n1]) == counts:
             sec, nanosec = _STAMP.unpack_from(data, 4)
-            return JointStateData(Header(Stamp(sec, nanosec), header_end), names, v[1:1 + n0], v[2 + n0:2 + n0 + n1], v[3 + n0 + n1:])
+            return JointStateData(Header(Stamp(sec, nanosec), frame_id), names, v[1:1 + n0], v[2 + n0:2 + n0 + n1], v[3 + n0 + n1:])
     r = _CdrReader(data)
     header = r.header()
     n = r.u32()
@@ -275,18 +274,24 @@ def read_wrench(data: bytes) -> WrenchStampedData:
     return WrenchStampedData(header, Wrench(Vector3(*v[:3]), Vector3(*v[3:])))
 
 
-def reading(read: Callable[[bytes], Any], callback: Callable[[Any], None], reject: Callable[[str], None]) -> Callable[[bytes], None]:
-    """The callback of a raw subscription: read the bytes and hand the message to callback, or
-    pass reject the reason why they are not a message of the type."""
+READERS = {JointState: read_joint_state, WrenchStamped: read_wrench}
+
+
+def subscribe(node, kind: type, topic: str, callback: Callable[[Any], None]):
+    """A raw subscription of node to topic whose bytes are read (READERS[kind]) and handed to
+    callback; bytes that are no such message are counted on the node's diagnostics as
+    `malformed`, with the reason."""
+    read = READERS[kind]
+
     def on_data(data: bytes) -> None:
         try:
             msg = read(data)
         except ValueError as exc:
-            reject(str(exc))
+            node.diag.reject(topic, "malformed", str(exc))
             return
         callback(msg)
 
-    return on_data
+    return node.create_subscription(kind, topic, on_data, QOS, raw=True)
 
 
 TOPIC_TYPES = {  # the graph's topics and the types of their messages

@@ -26,7 +26,7 @@ class PositionControllerNode(Node):
         self.diag = Diagnostics(self)
         self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_TAU_P, m.QOS)
-        self.create_subscription(JointState, m.TOPIC_JOINT_STATES, m.reading(m.read_joint_state, self.on_state, self.malformed), m.QOS, raw=True)
+        m.subscribe(self, JointState, m.TOPIC_JOINT_STATES, self.on_state)
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
     def reset(self) -> None:
@@ -36,9 +36,6 @@ class PositionControllerNode(Node):
     def on_new_run(self) -> None:
         self.get_logger().info("sim time went back: a new run; forgetting the last one")
         self.reset()
-
-    def malformed(self, detail: str) -> None:
-        self.diag.reject(m.TOPIC_JOINT_STATES, "malformed", detail)
 
     def on_state(self, msg: m.JointStateData) -> None:
         reason = m.check_joint_state(msg, self.names, self.params.get(GuardParams))

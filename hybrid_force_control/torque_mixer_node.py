@@ -40,8 +40,7 @@ class TorqueMixerNode(Node):
         self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)
         for i in range(2):
-            on_data = m.reading(m.read_joint_state, functools.partial(self.arrived, i), functools.partial(self.diag.reject, INPUTS[i], "malformed"))
-            self.create_subscription(JointState, INPUTS[i], on_data, m.QOS, raw=True)
+            m.subscribe(self, JointState, INPUTS[i], functools.partial(self.arrived, i))
         self.create_timer(CHECK_PERIOD_S, self.cover_for_silent, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 

@@ -14,7 +14,6 @@ the input checks (hybrid_force_control.guard) are rejected and counted on /diagn
 """
 from __future__ import annotations
 
-import functools
 import sys
 import time
 from typing import Any
@@ -75,8 +74,7 @@ class SimNode(Node):
             m.TOPIC_WRENCH: self.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS),
             m.TOPIC_EE_POSE: self.create_publisher(PoseStamped, m.TOPIC_EE_POSE, m.QOS),
         }
-        on_data = m.reading(m.read_joint_state, self.on_command, functools.partial(self.diag.reject, m.TOPIC_COMMAND, "malformed"))
-        self.command_sub = self.create_subscription(JointState, m.TOPIC_COMMAND, on_data, m.QOS, raw=True)
+        self.command_sub = m.subscribe(self, JointState, m.TOPIC_COMMAND, self.on_command)
         # The watchdog watches the controllers' torques too, to say who is silent. Their
         # subscriptions belong to a node of their own, /sim_node/watchdog, that no executor spins:
         # the middleware keeps the newest torque of each (depth 1), and silent_node() takes it
