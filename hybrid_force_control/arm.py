@@ -66,11 +66,9 @@ def tool(p: ArmParams, s1, c1, s12, c12) -> tuple:
 
 
 def kinematics(p: ArmParams, q1, q2, ops: Ops = SCALAR) -> tuple:
-    """(x, y, j00, j01, j10, j11) of `tool` straight from the joint angles."""
+    """(x, y, j00, j01, j10, j11) of `tool` straight from the joint angles (no q2 terms needed)."""
     q12 = q1 + q2
-    a, b = p.l1 * ops.cos(q1), p.l2 * ops.cos(q12)
-    c, d = p.l1 * ops.sin(q1), p.l2 * ops.sin(q12)
-    return a + b, c + d, -c - d, -d, a + b, b
+    return tool(p, ops.sin(q1), ops.cos(q1), ops.sin(q12), ops.cos(q12))
 
 
 def inertia_terms(p: ArmParams, c2) -> tuple:
@@ -121,12 +119,17 @@ def normal_rows(p: ArmParams, q1, q2, dq1, dq2, ops: Ops = SCALAR) -> tuple:
     return mr0, mr1, r0 * i00 + r1 * i10, r0 * i01 + r1 * i11, i00 * g1 + i10 * g2, (j00, j01, j10, j11)
 
 
+def _cos_q2(p: ArmParams, x, y):
+    """cos q2 that puts the tool at distance |(x, y)| (law of cosines); |.| > 1 out of reach."""
+    return (x * x + y * y - p.l1 * p.l1 - p.l2 * p.l2) / (2.0 * p.l1 * p.l2)
+
+
 def ik(p: ArmParams, x, y, elbow_sign: float, ops: Ops = SCALAR) -> tuple:
     """(q1, q2) that put the tool at (x, y); elbow_sign -1 for "up" (q2 <= 0), +1 for "down".
 
     On floats, raises ValueError when the point is out of reach; on a batch, those lanes are NaN.
     """
-    c2 = (x * x + y * y - p.l1 * p.l1 - p.l2 * p.l2) / (2.0 * p.l1 * p.l2)
+    c2 = _cos_q2(p, x, y)
     if ops is SCALAR and abs(c2) > 1.0:
         raise ValueError(f"target {[x, y]} is out of the arm's reach")
     q2 = elbow_sign * ops.acos(c2)
@@ -218,7 +221,7 @@ def inverse_kinematics(p: ArmParams, r: np.ndarray, elbow: str = "up") -> np.nda
     sign = elbow_sign(elbow)
     r = np.asarray(r, dtype=float)
     x, y = r[..., 0], r[..., 1]
-    if np.any(np.abs((x * x + y * y - p.l1**2 - p.l2**2) / (2.0 * p.l1 * p.l2)) > 1.0):
+    if np.any(np.abs(_cos_q2(p, x, y)) > 1.0):
         raise ValueError(f"target {r.tolist()} is out of the arm's reach")
     return vec2(*ik(p, x, y, sign, VECTOR))
 
