@@ -5,12 +5,15 @@ replaces the README's benchmark block. Nothing here asserts a time: the machines
 so each figure comes with the floor or reference measured beside it.
 
 1. offline engine: the 10 s paper scenarios as a multiple of real time; one step against one
-   Python float multiply-add (the interpreter's own unit of cost).
+   Python float multiply-add (the interpreter's own unit of cost). A JointState built and
+   published, and taken, as CDR bytes (messages.py) against as an rclpy message object.
 2. batched engine: N runs of the paper RBFLN-HJI scenario with varied plants, over every core.
 3. lockstep over DDS, one process per node, with the recorder: steps/s, and the zero-compute
    floor (benchmarks/floor.py, same topology and message types) measured right after it; then
    the same with sim_node and torque_mixer in one process (`--group`), against that floor.
-4. composed (`hfc run --composed`): the same in one process, and the floor in one process.
+   The CPU time each process takes per step at the steady state (/proc), the stack's and the floor's.
+4. composed (`hfc run --composed`): the same in one process, and the floor in one process;
+   without a bag, /clock every clock_period against /clock every step.
 5. real time at 1 kHz: cycle jitter, command age and deadline misses, as the sim reports them.
 6. recorder: the highest lossless rate into MCAP of the rates tried, against the graph's need
    (the faster lockstep graph's messages per second); and the recorder's CPU time per message
@@ -34,6 +37,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hybrid_force_control import messages as m
+from hybrid_force_control.config import load_scenario
+from hybrid_force_control.graph import check_groups
+
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 HFC = str(VENV_BIN / "hfc")
@@ -42,8 +49,13 @@ BLOCK = re.compile(r"(<!-- benchmark: make bench -->\n)(.*?)(<!-- end benchmark 
 PAPER = ROOT / "config" / "paper_rbfln_hji.yaml"
 PD = ROOT / "config" / "paper_pd.yaml"
 NODES = ("sim_node", "position_controller", "force_controller", "torque_mixer", "mcap_recorder")
-TOPICS_PER_STEP = 7 + 1 / 10  # /joint_states, wrench, pose, two torques, force state, command; /clock every 10th step
 GROUP = "sim_node,torque_mixer"
+
+
+def topics_per_step() -> float:
+    """Messages the graph publishes per step: one on every topic but /clock, which comes every clock_period."""
+    sim = load_scenario(PAPER).sim
+    return len(m.TOPIC_TYPES) - 1 + 1 / round(sim.clock_period / sim.dt)
 
 
 def machine() -> str:
@@ -102,54 +114,120 @@ def steps_per_s(log: Path) -> float:
     return int(m[1]) / float(m[2])
 
 
-def rss_of_nodes() -> dict[str, int]:
-    """kB of resident memory of each node process now running, by node name."""
-    out = {}
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
-        try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-            status = Path(f"/proc/{pid}/status").read_text()
-        except OSError:
-            continue
-        for name in NODES:
-            if any(arg.endswith(f"lib/hybrid_force_control/{name}".encode()) for arg in cmd[:2]):
-                kb = int(re.search(r"VmRSS:\s+(\d+)", status)[1]) if "VmRSS" in status else 0
-                out[name] = max(out.get(name, 0), kb)
-    return out
+def stack_node(cmd: list[bytes]) -> str | None:
+    """The node a process of the graph runs (its executable is lib/hybrid_force_control/<node>), or None."""
+    return next((n for n in NODES if any(arg.endswith(f"lib/hybrid_force_control/{n}".encode()) for arg in cmd[:2])), None)
+
+
+def floor_role(cmd: list[bytes]) -> str | None:
+    """The role a process of benchmarks/floor.py plays (`floor.py role NAME`), or None."""
+    return cmd[3].decode() if len(cmd) > 3 and cmd[1].endswith(b"floor.py") and cmd[2] == b"role" else None
+
+
+def watch(argv: list[str], name_of) -> tuple[str, dict[str, int], dict[str, float]]:
+    """Run argv to its end, sampling every process that name_of names every 0.2 s.
+
+    Returns (stdout, peak RSS in kB, CPU seconds per wall second at the steady state) per name;
+    the steady state is from 50 % to 85 % of the samples, so that start-up (discovery, imports)
+    and shutdown do not count.
+    """
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    peak: dict[str, int] = {}
+    samples: list[tuple[float, dict[str, float]]] = []
+    tick = os.sysconf("SC_CLK_TCK")
+    while proc.poll() is None:
+        cpu: dict[str, float] = {}
+        for pid in os.listdir("/proc"):
+            if not pid.isdigit():
+                continue
+            try:
+                name = name_of(Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0"))
+                if name is None:
+                    continue
+                status = Path(f"/proc/{pid}/status").read_text()
+                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            peak[name] = max(peak.get(name, 0), int(re.search(r"VmRSS:\s+(\d+)", status)[1]) if "VmRSS" in status else 0)
+            cpu[name] = (int(fields[11]) + int(fields[12])) / tick
+        samples.append((time.monotonic(), cpu))
+        time.sleep(0.2)
+    stdout = proc.stdout.read()
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv[:3])} failed")
+    (t0, c0), (t1, c1) = samples[int(0.5 * len(samples))], samples[int(0.85 * len(samples))]
+    rate = {n: (c1[n] - c0[n]) / (t1 - t0) for n in c1 if n in c0 and t1 > t0}
+    return stdout, peak, rate
 
 
 def graph(tmp: Path, duration: float, grouped: bool = False) -> dict:
     bag = tmp / ("grouped" if grouped else "graph")
     group = ["--group", GROUP] if grouped else []
-    proc = subprocess.Popen([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json", *group], stdout=subprocess.PIPE, text=True)
-    peak: dict[str, int] = {}
-    while proc.poll() is None:
-        for name, kb in rss_of_nodes().items():
-            peak[name] = max(peak.get(name, 0), kb)
-        time.sleep(0.2)
-    if proc.returncode != 0:
-        raise RuntimeError("hfc run failed")
-    log = "+".join(reversed(GROUP.split(","))) if grouped else "sim_node"  # a group's log is named in start order
+    _, peak, cpu = watch([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json", *group], stack_node)
+    log = "+".join(check_groups([GROUP.split(",")])[0]) if grouped else "sim_node"
     rate = steps_per_s(bag.with_name(bag.name + ".logs") / f"{log}.log")
-    floor = floor_rate(composed=False, executor="events", with_sim=["mixer"] if grouped else [])  # the executor the nodes spin
-    return {"steps_per_s": rate, "floor_steps_per_s": floor, "ratio": rate / floor, "rss_kB": peak}
+    floor = floor_rate(executor="events", with_sim=["mixer"] if grouped else [], steps=3000 if grouped else 10000)
+    out = {"steps_per_s": rate, "floor_steps_per_s": floor["steps_per_s"], "ratio": rate / floor["steps_per_s"], "rss_kB": peak}
+    if not grouped:  # CPU per step of each process, the stack's against the floor's
+        out["cpu_us_per_step"] = {n: 1e6 * v / rate for n, v in cpu.items()}
+        out["floor_cpu_us_per_step"] = {n: 1e6 * v / floor["steps_per_s"] for n, v in floor["cpu"].items()}
+    return out
 
 
 def composed(tmp: Path, duration: float) -> dict:
     bag = tmp / "composed"
     subprocess.run([HFC, "run", str(PAPER), "--composed", "--bag", str(bag), "--duration", str(duration), "--json"], check=True, stdout=subprocess.DEVNULL)
     rate = steps_per_s(bag.with_name("composed.logs") / "composed.log")
-    floor = floor_rate(composed=True, executor="events")
-    return {"steps_per_s": rate, "floor_steps_per_s": floor, "ratio": rate / floor}
+    floor = floor_rate(executor="events", composed=True)["steps_per_s"]
+    # The same without a bag, with /clock at every step against every clock_period (README "Sim time").
+    no_bag = {}
+    for label, extra in (("clock_every_step", ["--set", f"sim_node.clock_period={load_scenario(PAPER).sim.dt}"]), ("clock_period", [])):
+        out = subprocess.run([HFC, "run", str(PAPER), "--composed", "--duration", str(duration), "--json", *extra], check=True, capture_output=True, text=True)
+        no_bag[label] = json.loads(out.stdout)["steps_per_s"]
+    return {"steps_per_s": rate, "floor_steps_per_s": floor, "ratio": rate / floor, "no_bag_steps_per_s": no_bag}
 
 
-def floor_rate(composed: bool, executor: str, with_sim: list[str] = ()) -> float:
-    args = [sys.executable, str(ROOT / "benchmarks" / "floor.py"), "run", "--steps", "3000", "--recorder", "--executor", executor]
-    args += [a for role in with_sim for a in ("--with-sim", role)]
-    out = subprocess.run(args + (["--composed"] if composed else []), check=True, capture_output=True, text=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])["steps_per_s"]
+def floor_rate(executor: str, composed: bool = False, with_sim: list[str] = (), steps: int = 3000) -> dict:
+    """{steps_per_s, cpu}: the floor graph's rate, and (across processes) each role's CPU s per wall s."""
+    args = [sys.executable, str(ROOT / "benchmarks" / "floor.py"), "run", "--steps", str(steps), "--recorder", "--executor", executor]
+    args += [a for role in with_sim for a in ("--with-sim", role)] + (["--composed"] if composed else [])
+    stdout, _, cpu = watch(args, floor_role)
+    return {"steps_per_s": json.loads(stdout.strip().splitlines()[-1])["steps_per_s"], "cpu": cpu}
+
+
+def message_costs() -> dict:
+    """µs per JointState: built as an rclpy object and published against built as CDR bytes and
+    published; deserialized by rclpy against read from the bytes (messages.py)."""
+    import rclpy
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+
+    from hybrid_force_control import messages as m
+
+    def rclpy_message() -> JointState:
+        msg = JointState()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 1, 2
+        msg.name = list(names)
+        msg.position, msg.velocity, msg.effort = list(v), list(v), list(v)
+        return msg
+
+    def us(f) -> float:
+        return 1e6 * min(timeit.repeat(f, number=20000, repeat=5)) / 20000
+
+    names, v = ("joint1", "joint2"), (0.1, 0.2)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("message_costs", context=context)
+        pub = node.create_publisher(JointState, "/message_costs", 10)
+        data = m.joint_state(1_000_000_002, names, v, v, v)
+        obj = serialize_message(rclpy_message())
+        return {
+            "publish_object_us": us(lambda: pub.publish(rclpy_message())), "publish_bytes_us": us(lambda: pub.publish(m.joint_state(1_000_000_002, names, v, v, v))),
+            "take_object_us": us(lambda: deserialize_message(obj, JointState)), "take_bytes_us": us(lambda: m.read_joint_state(data)),
+        }
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
@@ -207,15 +285,25 @@ def table(r: dict) -> str:
     b = r["batched"]
     lines.append(f"| batched engine, {b['runs']} runs × 10 s, {b['workers']} processes | {b['wall_s']:.1f} s | 10 s | "
                  f"{b['wall_s'] / 10.0:.2f} of the goal | ≤ 10 s |")
-    g = r["graph"]
-    lines.append(f"| lockstep, 5 processes + recorder | {g['steps_per_s']:.0f} steps/s | floor {g['floor_steps_per_s']:.0f} steps/s | "
-                 f"{g['ratio']:.2f} | ≥ 0.8; ≥ 1000 steps/s |")
-    gg = r["graph_grouped"]
-    lines.append(f"| lockstep, 4 processes (`--group {GROUP}`) + recorder | {gg['steps_per_s']:.0f} steps/s | floor {gg['floor_steps_per_s']:.0f} steps/s | "
-                 f"{gg['ratio']:.2f} | ≥ 0.8; ≥ 1000 steps/s |")
+    g, gg = r["graph"], r["graph_grouped"]
+    for row, label in ((g, "5 processes"), (gg, f"4 processes (`--group {GROUP}`)")):
+        lines.append(f"| lockstep, {label} + recorder | {row['steps_per_s']:.0f} steps/s | floor {row['floor_steps_per_s']:.0f} steps/s | "
+                     f"{row['ratio']:.2f} | ≥ 0.8; ≥ 1000 steps/s |")
+    cpu, floor_cpu = g["cpu_us_per_step"], g["floor_cpu_us_per_step"]
+    lines.append(f"| CPU per lockstep step, 5 processes + recorder, steady state | {sum(cpu.values()):.0f} µs: "
+                 + ", ".join(f"{n} {v:.0f}" for n, v in sorted(cpu.items(), key=lambda kv: -kv[1]))
+                 + f" | floor {sum(floor_cpu.values()):.0f} µs: " + ", ".join(f"{n} {v:.0f}" for n, v in sorted(floor_cpu.items(), key=lambda kv: -kv[1]))
+                 + f" | {sum(cpu.values()) / sum(floor_cpu.values()):.2f} | |")
     c = r["composed"]
     lines.append(f"| composed, one process + recorder | {c['steps_per_s']:.0f} steps/s | floor {c['floor_steps_per_s']:.0f} steps/s | "
                  f"{c['ratio']:.2f} | ≥ 3000 steps/s |")
+    nb = c["no_bag_steps_per_s"]
+    lines.append(f"| composed, no bag, /clock every 10 ms | {nb['clock_period']:.0f} steps/s | /clock every step {nb['clock_every_step']:.0f} steps/s | "
+                 f"{nb['clock_period'] / nb['clock_every_step']:.2f} | |")
+    mc = r["messages"]
+    lines.append(f"| JointState as CDR bytes: build + publish / read | {mc['publish_bytes_us']:.1f} / {mc['take_bytes_us']:.1f} µs | "
+                 f"rclpy object: {mc['publish_object_us']:.1f} / deserialize {mc['take_object_us']:.1f} µs | "
+                 f"{mc['publish_object_us'] / mc['publish_bytes_us']:.1f} / {mc['take_object_us'] / mc['take_bytes_us']:.1f} | |")
     for key, label in (("realtime_composed", "real time 1 kHz, composed"), ("realtime_graph", "real time 1 kHz, processes")):
         rt = r[key]
         if rt["completed"]:
@@ -225,7 +313,7 @@ def table(r: dict) -> str:
         else:
             lines.append(f"| {label} | did not complete{' (diverged)' if rt['diverged'] else ''} | | | p99 jitter < 0.5 ms |")
     rec = r["recorder"]
-    need = max(g["steps_per_s"], gg["steps_per_s"]) * TOPICS_PER_STEP
+    need = max(g["steps_per_s"], gg["steps_per_s"]) * topics_per_step()
     lines.append(f"| recorder, lossless into MCAP | {rec['lossless_msgs_per_s']:.0f} msg/s | graph's need {need:.0f} msg/s | "
                  f"{rec['lossless_msgs_per_s'] / need:.1f} | ≥ 10 |")
     if rec.get("cpu_us_per_msg"):
@@ -249,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(tmp_name)
         steps = [
             ("offline", lambda: offline(1 if args.quick else 3)),
+            ("messages", message_costs),
             ("batched", lambda: batched(200 if args.quick else 1000)),
             ("graph", lambda: graph(tmp, duration)),
             ("graph_grouped", lambda: graph(tmp, duration, grouped=True)),

@@ -59,9 +59,9 @@ class BatchRbfln:
     along its first. centres, widths, W, active and idle_steps are lane-first views of them.
     A free slot has |sC|^2 = inf, so its distance is inf and its phi exp(-inf) = 0: no mask is
     applied per step. The per-step arithmetic on (units, lanes) arrays writes into buffers kept
-    here: fresh temporaries of that size (160 kB at 40 x 500) cost more than the arithmetic
-    (features took 220 us a step with them, 130 us without). So the phi that features() returns
-    is valid until its next call.
+    here: fresh temporaries of that size (160 kB at 40 x 500) cost more than the arithmetic (the
+    figures are in the commit that made the change). So the phi that features() returns is
+    valid until its next call.
     """
 
     def __init__(self, ran: RanParams, lanes: int) -> None:

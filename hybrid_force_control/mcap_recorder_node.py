@@ -12,10 +12,10 @@ finalized on SIGINT and SIGTERM, after the messages already queued are written.
 
 The process takes its messages in batches: after each wake-up it waits BATCH_S, then takes
 everything queued. The SingleThreadedExecutor rebuilds its wait set of every entity of the node
-for each wake-up; woken once per message, as it is when it keeps up, that cost ~140 us of CPU
-per message in a 5-process lockstep run, and the recorder used more CPU than any node of the
-graph on a 2-core machine. Since log_time comes from the middleware, waiting changes no time
-in the bag; the topics' queues (queue_depth) hold the batch.
+for each wake-up; woken once per message, as it is when it keeps up, the recorder used more
+CPU than any node of a 5-process lockstep graph on a 2-core machine. Since log_time comes from
+the middleware, waiting changes no time in the bag; the topics' queues (queue_depth) hold the
+batch.
 
     mcap_recorder --ros-args -p bag_path:=bags/run1 [-p "topics:=[/joint_states]"]
 """
