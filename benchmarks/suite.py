@@ -124,12 +124,13 @@ def floor_role(cmd: list[bytes]) -> str | None:
     return cmd[3].decode() if len(cmd) > 3 and cmd[1].endswith(b"floor.py") and cmd[2] == b"role" else None
 
 
-def watch(argv: list[str], name_of) -> tuple[str, dict[str, int], dict[str, float]]:
+def watch(argv: list[str], name_of, pacer: str) -> tuple[str, dict[str, int], dict[str, float]]:
     """Run argv to its end, sampling every process that name_of names every 0.2 s.
 
     Returns (stdout, peak RSS in kB, CPU seconds per wall second at the steady state) per name;
-    the steady state is from 50 % to 85 % of the samples, so that start-up (discovery, imports)
-    and shutdown do not count.
+    the steady state is from 50 % to 85 % of the samples taken while the process `pacer` (the
+    sim, which steps the run) was alive, so that start-up (imports, discovery) and what comes
+    after the run do not count.
     """
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     peak: dict[str, int] = {}
@@ -155,7 +156,10 @@ def watch(argv: list[str], name_of) -> tuple[str, dict[str, int], dict[str, floa
     stdout = proc.stdout.read()
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(argv[:3])} failed")
-    (t0, c0), (t1, c1) = samples[int(0.5 * len(samples))], samples[int(0.85 * len(samples))]
+    live = [sample for sample in samples if pacer in sample[1]]
+    if len(live) < 2:
+        return stdout, peak, {}
+    (t0, c0), (t1, c1) = live[int(0.5 * len(live))], live[int(0.85 * len(live))]
     rate = {n: (c1[n] - c0[n]) / (t1 - t0) for n in c1 if n in c0 and t1 > t0}
     return stdout, peak, rate
 
@@ -163,7 +167,7 @@ def watch(argv: list[str], name_of) -> tuple[str, dict[str, int], dict[str, floa
 def graph(tmp: Path, duration: float, grouped: bool = False) -> dict:
     bag = tmp / ("grouped" if grouped else "graph")
     group = ["--group", GROUP] if grouped else []
-    _, peak, cpu = watch([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json", *group], stack_node)
+    _, peak, cpu = watch([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json", *group], stack_node, "sim_node")
     log = "+".join(check_groups([GROUP.split(",")])[0]) if grouped else "sim_node"
     rate = steps_per_s(bag.with_name(bag.name + ".logs") / f"{log}.log")
     floor = floor_rate(executor="events", with_sim=["mixer"] if grouped else [], steps=3000 if grouped else 10000)
@@ -191,7 +195,7 @@ def floor_rate(executor: str, composed: bool = False, with_sim: list[str] = (), 
     """{steps_per_s, cpu}: the floor graph's rate, and (across processes) each role's CPU s per wall s."""
     args = [sys.executable, str(ROOT / "benchmarks" / "floor.py"), "run", "--steps", str(steps), "--recorder", "--executor", executor]
     args += [a for role in with_sim for a in ("--with-sim", role)] + (["--composed"] if composed else [])
-    stdout, _, cpu = watch(args, floor_role)
+    stdout, _, cpu = watch(args, floor_role, "sim")
     return {"steps_per_s": json.loads(stdout.strip().splitlines()[-1])["steps_per_s"], "cpu": cpu}
 
 
