@@ -142,32 +142,18 @@ TAKE_WAITING_S = 0.1  # s between two looks for messages the executor was not wo
 
 
 def take_waiting(node: Node) -> dict[str, int]:
-    """Hand every message waiting in node's subscriptions, and every request waiting in its
-    services, to its callback; {topic or service: count taken}.
+    """Hand every message waiting in node's subscriptions to its callback; {topic: count taken}.
 
     rclpy 7.1.6's executors now and then leave a message in a subscription without waking up
     for it (seen with both the SingleThreadedExecutor and the EventsExecutor: a controller that
     never answered one state, a recorder that missed the last messages of a run). Lockstep
     would stall on such a message; this look, a few times a second, takes it. The executor's
     own event for a message taken here then finds the subscription empty and does nothing.
-    Requests to the services (the parameter services) are looked for the same way: CI once saw
-    a get_parameters request that the force controller never answered in 20 s.
     The SingleThreadedExecutor also rebuilds its wait set for every message it hands out, so a
     node that takes many messages (the recorder) calls this after each wake-up to take its
     backlog in one go.
     """
     taken: dict[str, int] = {}
-    for srv in list(node.services):
-        n = 0
-        while True:
-            with srv.handle:
-                request, header = srv.handle.service_take_request(srv.srv_type.Request)
-            if header is None:
-                break
-            srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
-            n += 1
-        if n:
-            taken[srv.service_name] = n
     for sub in list(node.subscriptions):
         n = 0
         while True:

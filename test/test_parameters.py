@@ -3,7 +3,6 @@ validated by the node (rejected with a reason, old value kept) and applied at a 
 from __future__ import annotations
 
 import dataclasses
-import time
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -270,27 +269,3 @@ def test_sim_node_rejects_a_bad_live_update_and_keeps_running(name, value):
         assert ok.successful, ok.reason
         assert get(p, "sim_node", "wall_friction") == {"wall_friction": 0.5}
         assert proc.poll() is None, "sim_node exited after a rejected update"
-
-
-def test_take_waiting_answers_a_parameter_request_that_no_executor_handed_out():
-    """ros_params.take_waiting takes a request waiting in a service and sends the answer, as it
-    does for a message the executor was not woken for: the node here is never spun."""
-    from hybrid_force_control.ros_params import take_waiting
-
-    with probe() as p:
-        quiet = Probe("quiet_node")
-        try:
-            quiet.node.declare_parameter("answer", 42)
-            client = p.node.create_client(GetParameters, "/quiet_node/get_parameters")
-            p.spin_until(client.service_is_ready, TIMEOUT, "the service")
-            future = client.call_async(GetParameters.Request(names=["answer"]))
-            taken: dict = {}
-            end = time.monotonic() + TIMEOUT
-            while not taken and time.monotonic() < end:  # the request may take a moment to arrive
-                p.spin_for(0.05)
-                taken = take_waiting(quiet.node)
-            assert taken == {"/quiet_node/get_parameters": 1}
-            p.spin_until(future.done, TIMEOUT, "the answer")
-            assert [parameter_value_to_python(v) for v in future.result().values] == [42]
-        finally:
-            quiet.close()
