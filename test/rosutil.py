@@ -18,6 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
 
 
+CALL_RETRY_S = 5.0  # s without a response after which a service request is sent again (Probe.call)
+
+
 class Probe:
     """A node in the test process with its own context, spun on demand."""
 
@@ -35,6 +38,27 @@ class Probe:
             if time.monotonic() > end:
                 raise AssertionError(f"timed out after {timeout} s waiting for {what}")
             self.executor.spin_once(timeout_sec=0.02)
+
+    def call(self, client, request, timeout: float, what: str):
+        """The response of client's service to request, sent again every CALL_RETRY_S until one comes.
+
+        rmw_fastrtps sends a response only once the client's response reader has matched the
+        service's response writer, and gives up after 100 ms ("client will not receive
+        response"); service_is_ready() says only that the request side has matched. On a loaded
+        machine the first response can so be lost. The requests here (get, set, describe) give
+        the same answer when repeated.
+        """
+        self.spin_until(client.service_is_ready, timeout, f"service {client.srv_name}")
+        end = time.monotonic() + timeout
+        while True:
+            future = client.call_async(request)
+            try:
+                self.spin_until(future.done, min(CALL_RETRY_S, max(end - time.monotonic(), 0.0)), what)
+                return future.result()
+            except AssertionError:
+                client.remove_pending_request(future)
+                if time.monotonic() >= end:
+                    raise AssertionError(f"timed out after {timeout} s waiting for {what}") from None
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds

@@ -447,11 +447,7 @@ def service_call(p: Probe, clients: dict, srv_type, name: str, request):
     """Call service name from the probe (one client per service, kept for the test)."""
     if name not in clients:
         clients[name] = p.node.create_client(srv_type, name)
-    client = clients[name]
-    p.spin_until(client.service_is_ready, SERVICE_TIMEOUT, f"service {name}")
-    future = client.call_async(request)
-    p.spin_until(future.done, SERVICE_TIMEOUT, f"the answer of {name}")
-    return future.result()
+    return p.call(clients[name], request, SERVICE_TIMEOUT, f"the answer of {name}")
 
 
 def test_bad_live_updates_during_a_run_are_rejected_and_change_nothing(tmp_path):

@@ -151,10 +151,8 @@ def test_sim_node_applies_a_live_torque_limit_at_the_next_step():
         js, _, cmd = stand_in_for_the_graph(p)
         p.spin_until(lambda: len(js[0].msgs) == 1, TIMEOUT, "the first state")
         client = p.node.create_client(SetParameters, "/sim_node/set_parameters")
-        p.spin_until(client.service_is_ready, TIMEOUT, "the set_parameters service")
-        future = client.call_async(SetParameters.Request(parameters=[Parameter("torque_limit", value=limit).to_parameter_msg()]))
-        p.spin_until(future.done, TIMEOUT, "the answer of set_parameters")
-        assert future.result().results[0].successful, future.result().results[0].reason
+        result = p.call(client, SetParameters.Request(parameters=[Parameter("torque_limit", value=limit).to_parameter_msg()]), TIMEOUT, "the answer of set_parameters")
+        assert result.results[0].successful, result.results[0].reason
         tau = (100.0, -100.0)  # far above the new limit, far below the config's 2000 N m
         cmd.publish(m.torque(0, NAMES, tau))
         ref.advance(tau)

@@ -38,10 +38,7 @@ def call(p: Probe, srv_type, name: str, request) -> Any:
     """Call service `name` from the probe and return its response."""
     client = p.node.create_client(srv_type, name)
     try:
-        p.spin_until(client.service_is_ready, TIMEOUT, f"service {name}")
-        future = client.call_async(request)
-        p.spin_until(future.done, TIMEOUT, f"the answer of {name}")
-        return future.result()
+        return p.call(client, request, TIMEOUT, f"the answer of {name}")
     finally:
         p.node.destroy_client(client)
 
