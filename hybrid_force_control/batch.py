@@ -28,13 +28,15 @@ from hybrid_force_control.metrics import Signals, compute
 from hybrid_force_control.mixer import Mixer
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.position import PositionController
-from hybrid_force_control.rbfln import N_INPUTS, RanParams
+from hybrid_force_control.rbfln import N_INPUTS, PHI_CUTOFF, RanParams
 from sim_node.simulator import Simulator
 
 
 def stack(items: Sequence) -> SimpleNamespace:
-    """Dataclass instances of one type as one namespace: a number field becomes an array over the
-    items, a tuple of numbers a tuple of arrays; a text or flag field must be the same in all."""
+    """Dataclass instances of one type as one namespace: a number field that differs between the
+    items becomes an array over them, a tuple of numbers a tuple of arrays; a number that is the
+    same in all stays a float (so its arithmetic costs a float's, not an array's), and a text or
+    flag field must be the same in all."""
     out = {}
     for f in dataclasses.fields(items[0]):
         values = [getattr(item, f.name) for item in items]
@@ -44,10 +46,16 @@ def stack(items: Sequence) -> SimpleNamespace:
                 raise ConfigError(f"{f.name} must be the same in every scenario of a batch")
             out[f.name] = first
         elif isinstance(first, tuple):
-            out[f.name] = tuple(np.array(column, dtype=float) for column in zip(*values))
+            out[f.name] = tuple(_lanes(column) for column in zip(*values))
         else:
-            out[f.name] = np.array(values, dtype=float)
+            out[f.name] = _lanes(values)
     return SimpleNamespace(**out)
+
+
+def _lanes(values: Sequence[float]) -> float | np.ndarray:
+    """One float if every value is the same, else the array of them."""
+    first = values[0]
+    return float(first) if all(v == first for v in values) else np.array(values, dtype=float)
 
 
 class BatchRbfln:
@@ -76,7 +84,7 @@ class BatchRbfln:
         self.added = np.zeros(lanes, dtype=np.int64)
         self.pruned = np.zeros(lanes, dtype=np.int64)
         self.used = 0  # slots [0, used) may be active in some lane; the rest are free everywhere
-        self._d2, self._phi, self._tmp, self._tmp2 = (np.empty((cap, lanes)) for _ in range(4))
+        self._d2, self._phi, self._tmp = (np.empty((cap, lanes)) for _ in range(3))
         self._scale_centres()
 
     centres = property(lambda self: self._centres.transpose(1, 0, 2), doc="(lanes, max_units, inputs) view")
@@ -112,7 +120,13 @@ class BatchRbfln:
 
         The scaled squared distance is expanded, |sX|^2 - 2 sX.sC + |sC|^2, which needs no
         (units, lanes, inputs) temporary: the distances differ from Rbfln's direct sum by
-        rounding only (relative 1e-16 of |sX|^2), far below every RAN threshold.
+        rounding only (relative 1e-16 of |sX|^2), far below every RAN threshold; so a distance
+        may come out as -1e-16, which only the nearest one is clamped for.
+
+        exp runs on exponents clamped to -PHI_CUTOFF (a free slot's is -inf: numpy's exp is 5x
+        slower on it), and phi is multiplied by the 0/1 mask of the uncut ones. The masks of
+        these arrays follow no pattern, so every masked step is arithmetic: a masked copy
+        (copyto where=) mispredicts a branch per element and costs ten times as much.
         """
         u = self.used
         lanes = self.V.shape[0]
@@ -123,29 +137,32 @@ class BatchRbfln:
         np.einsum("iul,il->ul", self._m2sc[:, :u], np.stack(s), out=d2)
         d2 += s[0] * s[0] + s[1] * s[1] + s[2] * s[2] + s[3] * s[3]
         d2 += self._cc[:u]
-        np.maximum(d2, 0.0, out=d2)
-        nearest = np.sqrt(d2.min(axis=0))
-        np.multiply(d2, self._neg_inv_w2[:u], out=phi)
-        return np.exp(phi, out=phi), nearest
+        nearest = np.sqrt(np.maximum(d2.min(axis=0), 0.0))
+        exponent = np.multiply(d2, self._neg_inv_w2[:u], out=d2)
+        kept = exponent >= -PHI_CUTOFF
+        np.maximum(exponent, -PHI_CUTOFF, out=exponent)
+        np.exp(exponent, out=phi)
+        return np.multiply(phi, kept, out=phi), nearest
 
     def output(self, phi: np.ndarray, X: tuple) -> np.ndarray:
         V = self.V
         return np.einsum("kl,kl->l", phi, self._W[:phi.shape[0]]) + V[:, 0] + V[:, 1] * X[0] + V[:, 2] * X[1] + V[:, 3] * X[2] + V[:, 4] * X[3]
 
     def learn(self, phi, X, s, gain_w, gain_v, eta, lam, dt, enabled) -> None:
+        """A lane that is not enabled keeps its weights: its decay factor is 1 and its gain 0."""
         u = phi.shape[0]
         on = np.asarray(enabled)
-        gw, gv = dt * gain_w * s, dt * gain_v * s
-        W, step = self._tmp[:u], self._tmp2[:u]
-        np.multiply(self._W[:u], 1.0 - dt * eta, out=W)
-        np.multiply(phi, gw, out=step)
-        W += step
-        V = (1.0 - dt * lam) * self.V
+        decay_w, decay_v = np.where(on, 1.0 - dt * eta, 1.0), np.where(on, 1.0 - dt * lam, 1.0)
+        gw, gv = np.where(on, dt * gain_w * s, 0.0), np.where(on, dt * gain_v * s, 0.0)
+        W = self._W[:u]
+        W *= decay_w
+        if gain_w:
+            W += np.multiply(phi, gw, out=self._tmp[:u])
+        V = self.V * decay_v[:, None]
         V[:, 0] += gv
         for i in range(N_INPUTS):
             V[:, i + 1] += gv * X[i]
-        np.copyto(self._W[:u], W, where=np.broadcast_to(on, W.shape))
-        self.V = np.where(on[:, None], V, self.V)
+        self.V = V
 
     def grow(self, X, nearest, error, t, enabled) -> None:
         r = self.ran
@@ -180,12 +197,15 @@ class BatchRbfln:
             phi = np.pad(phi, ((0, u - phi.shape[0]), (0, 0)))
         contribution = np.multiply(self._W[:u], phi, out=self._tmp[:u])
         np.abs(contribution, out=contribution)
-        idle_now = contribution <= self.ran.prune_threshold * contribution.max(axis=0)  # with a peak of 0 every unit is idle
-        on = active & np.asarray(enabled)
+        counting = contribution <= self.ran.prune_threshold * contribution.max(axis=0)  # with a peak of 0 every unit is idle
+        counting &= active
         idle = self._idle[:u]
-        np.add(idle, on & idle_now, out=idle, casting="unsafe")  # one more idle step
-        np.copyto(idle, 0, where=on & ~idle_now)  # contributed: the count starts again
-        drop = on & (idle >= self.ran.prune_window)
+        if np.all(enabled):
+            idle += 1
+            idle *= counting  # one more idle step, or 0 for a unit that contributed (and a free slot)
+        else:
+            np.copyto(idle, (idle + 1) * counting, where=np.asarray(enabled))  # lanes that are off keep their counts
+        drop = idle >= self.ran.prune_window
         if drop.any():
             active[drop] = False
             self._W[:u][drop] = 0.0

@@ -19,6 +19,10 @@ normalised contribution |W_j phi_j| / max_i |W_i phi_i| stays below prune_thresh
 prune_window consecutive steps is removed. A hard cap max_units bounds the network; at the cap
 no unit is added.
 
+A unit whose exponent |s (X - c_j)|^2 / sigma_j^2 exceeds PHI_CUTOFF = 700 gives phi_j = 0
+exactly instead of exp(-700) ~ 1e-304 or less: no sum of the network notices the difference,
+and numpy's exp takes a slow path for every element whose result underflows (5 to 50 times
+slower than the rest), which the batched network would otherwise pay on most of its slots.
 """
 from __future__ import annotations
 
@@ -49,6 +53,7 @@ class RanParams:
 
 
 N_INPUTS = 4  # X = [q1, q2, dq1, dq2]
+PHI_CUTOFF = 700.0  # phi_j = 0 above this exponent (module docstring)
 
 
 class Rbfln:
@@ -95,7 +100,8 @@ class Rbfln:
             d0, d1, d2, d3 = s0 * (x0 - c0), s1 * (x1 - c1), s2 * (x2 - c2), s3 * (x3 - c3)
             d = d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3
             nearest2 = min(nearest2, d)
-            phi.append(math.exp(-d / (w * w)))
+            e = d / (w * w)
+            phi.append(math.exp(-e) if e <= PHI_CUTOFF else 0.0)
         return phi, math.sqrt(nearest2)
 
     def output(self, phi: list, X: tuple) -> float:

@@ -273,13 +273,16 @@ def test_batch_refuses_plants_with_different_contact_models():
 
 
 def test_stack_turns_fields_into_arrays_over_the_items():
-    """stack(): a number field becomes an array, a tuple of numbers a tuple of arrays, a text field stays one value."""
+    """stack(): a number field that differs becomes an array, a tuple of numbers a tuple of arrays,
+    a number that is the same everywhere stays a float, a text field stays one value."""
     items = [ContactParams(wall_stiffness=75.0), ContactParams(wall_stiffness=150.0, wall_friction=0.3)]
     c = stack(items)
     np.testing.assert_array_equal(c.wall_stiffness, [75.0, 150.0])
     np.testing.assert_array_equal(c.wall_friction, [0.0, 0.3])
     assert c.contact_model == "linear"
+    assert type(c.wall_x) is float and c.wall_x == ContactParams().wall_x
     d = stack([DisturbanceParams(), DisturbanceParams(joint_viscous=(1.0, 2.0))])
     assert isinstance(d.joint_viscous, tuple) and len(d.joint_viscous) == 2
     np.testing.assert_array_equal(d.joint_viscous[0], [0.5, 1.0])
     np.testing.assert_array_equal(d.joint_viscous[1], [0.5, 2.0])
+    assert d.joint_coulomb == DisturbanceParams().joint_coulomb
