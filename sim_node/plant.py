@@ -27,6 +27,8 @@ from typing import Callable, NamedTuple
 
 import math
 
+import numpy as np
+
 from hybrid_force_control.arm import ArmParams, kinematics
 from hybrid_force_control.lanes import SCALAR, Ops
 from hybrid_force_control.params import param
@@ -100,18 +102,25 @@ def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
 
     The formulas are those of arm.py, contact_wrench and disturbance_torque, written out in one
     function body with the plant's numbers bound once: on floats a call is then a few
-    microseconds, several times less than through the separate functions.
+    microseconds, several times less than through the separate functions. Terms whose
+    coefficient is zero in this plant (gravity in the paper's horizontal plane, the wall's
+    friction, its damping on the linear model) are left out, not computed as zeros: every
+    operation left out saves its cost on floats and on a batch alike, and changes no result.
     """
     arm, c, d = plant.arm, plant.contact, plant.disturbance
     l1, l2, m1, m2, g0 = arm.l1, arm.l2, arm.m1, arm.m2, arm.gravity
     m2l2l2, m2l1l2 = m2 * l2 * l2, m2 * l1 * l2
+    two_m2l1l2 = 2.0 * m2l1l2
     m11_0 = (m1 + m2) * l1 * l1 + m2l2l2
     g1_0, g2_0 = g0 * (m1 + m2) * l1, g0 * m2 * l2
     linear = c.contact_model == "linear"
     wall_x, k_e, b_e, mu, v_f = c.wall_x, c.wall_stiffness, c.wall_damping, c.wall_friction, c.friction_velocity
     (b1, b2), (fc1, fc2), (a1, a2) = d.joint_viscous, d.joint_coulomb, d.disturbance_amplitude
+    neg_l1, neg_l2, neg_b1, neg_b2 = -l1, -l2, -b1, -b2
     v_c, omega_t = d.coulomb_velocity, 2.0 * math.pi * d.disturbance_frequency
     sin, cos, tanh, where, maximum = ops.sin, ops.cos, ops.tanh, ops.where, ops.maximum
+    gravity = bool(np.any(g0 != 0.0))
+    friction = bool(np.any(mu != 0.0))
 
     def acceleration(q1, q2, dq1, dq2, tau1, tau2, t):
         s1, c1 = sin(q1), cos(q1)
@@ -119,29 +128,34 @@ def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
         s2, c2 = s12 * c1 - c12 * s1, c12 * c1 + s12 * s1
         # tool and Jacobian (arm.tool)
         a, b = l1 * c1, l2 * c12
-        j01 = -l2 * s12
-        j00 = -l1 * s1 + j01
+        j01 = neg_l2 * s12
+        j00 = neg_l1 * s1 + j01
         j10 = a + b
-        # wall (contact_wrench)
-        dx, dy = j00 * dq1 + j01 * dq2, j10 * dq1 + b * dq2
+        # wall (contact_wrench), as the joint torques J^T f
         pen = j10 - wall_x
         if linear:
             fx = k_e * pen
         else:
-            fx = where(pen > 0.0, maximum(k_e * pen + b_e * dx, 0.0), 0.0 * pen)
-        fy = mu * maximum(fx, 0.0) * tanh(dy / v_f)
+            fx = where(pen > 0.0, maximum(k_e * pen + b_e * (j00 * dq1 + j01 * dq2), 0.0), 0.0 * pen)
+        if friction:
+            fy = mu * maximum(fx, 0.0) * tanh((j10 * dq1 + b * dq2) / v_f)
+            jf1, jf2 = j00 * fx + j10 * fy, j01 * fx + b * fy
+        else:
+            jf1, jf2 = j00 * fx, j01 * fx
         # omega (disturbance_torque)
         wave = sin(omega_t * t)
-        w1 = -b1 * dq1 - fc1 * tanh(dq1 / v_c) + a1 * wave
-        w2 = -b2 * dq2 - fc2 * tanh(dq2 / v_c) + a2 * wave
+        w1 = neg_b1 * dq1 - fc1 * tanh(dq1 / v_c) + a1 * wave
+        w2 = neg_b2 * dq2 - fc2 * tanh(dq2 / v_c) + a2 * wave
         # C dq, g (arm.coriolis_h, arm.gravity_terms)
         h = m2l1l2 * s2
-        g2 = g2_0 * c12
-        rhs1 = tau1 - (j00 * fx + j10 * fy) + w1 - (-h * dq2 * dq1 - h * (dq1 + dq2) * dq2) - (g1_0 * c1 + g2)
-        rhs2 = tau2 - (j01 * fx + b * fy) + w2 - h * dq1 * dq1 - g2
+        rhs1 = tau1 - jf1 + w1 - (-h * dq2 * dq1 - h * (dq1 + dq2) * dq2)
+        rhs2 = tau2 - jf2 + w2 - h * dq1 * dq1
+        if gravity:
+            g2 = g2_0 * c12
+            rhs1, rhs2 = rhs1 - (g1_0 * c1 + g2), rhs2 - g2
         # M (arm.inertia_terms), solved by Cramer's rule
         m12 = m2l2l2 + m2l1l2 * c2
-        m11 = m11_0 + 2.0 * m2l1l2 * c2
+        m11 = m11_0 + two_m2l1l2 * c2
         det = m11 * m2l2l2 - m12 * m12
         return (m2l2l2 * rhs1 - m12 * rhs2) / det, (m11 * rhs2 - m12 * rhs1) / det
 

@@ -259,6 +259,7 @@ DYNAMICS_PLANTS = {
                                                                 wall_friction=0.4, friction_velocity=V_FRICTION), FULL_DISTURBANCE),
     "unilateral_damped": Plant(ArmParams(), ContactParams(contact_model="unilateral", wall_x=WALL_X, wall_stiffness=2000.0,
                                                           wall_damping=B_WALL, wall_friction=0.3), FULL_DISTURBANCE),
+    "frictionless_no_gravity": Plant(ArmParams(), ContactParams(wall_x=WALL_X), FULL_DISTURBANCE),  # the terms dynamics() leaves out
 }
 
 
