@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import math
 
-from hybrid_force_control.arm import ArmParams, normal_rows
+from hybrid_force_control.arm import ArmParams, kinematics, normal_rows
 from hybrid_force_control.lanes import SCALAR, Ops
 from hybrid_force_control.params import ConfigError, param
 from hybrid_force_control.rbfln import RanParams, Rbfln
@@ -141,7 +141,11 @@ class ForceController:
         dt = 0.0 if self.t_prev is None else max(t - self.t_prev, 0.0)
         self.t_prev = t
         (q1, q2), (v1, v2) = q, dq
-        mr0, mr1, cr0, cr1, g_r, (j00, j01, j10, j11) = normal_rows(self.arm, q1, q2, v1, v2, ops)
+        guarded = c.contact_transition == "guarded"
+        if c.controller == "pd" and not guarded:  # the law needs J only, not the normal rows of (2.5)
+            _, _, j00, j01, j10, j11 = kinematics(self.arm, q1, q2, ops)
+        else:
+            mr0, mr1, cr0, cr1, g_r, (j00, j01, j10, j11) = normal_rows(self.arm, q1, q2, v1, v2, ops)
         dx, dy = j00 * v1 + j01 * v2, j10 * v1 + j11 * v2
         f_n = f[0]
         if c.wrench_cutoff_hz > 0.0 and self.f_filtered is not None:
@@ -150,7 +154,6 @@ class ForceController:
         e_f = f_n - c.f_d  # (2.6); f_d is constant, so df_d = ddf_d = 0
         de_f = k_e * dx
         x2 = de_f + c.alpha * e_f  # (2.8)
-        guarded = c.contact_transition == "guarded"
         in_contact = f_n > c.contact_threshold if guarded else True
         nn = 0.0 * e_f
         if c.controller == "pd":
