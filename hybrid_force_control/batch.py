@@ -82,6 +82,7 @@ class BatchRbfln:
         self._active = np.zeros((cap, lanes), dtype=bool)
         self._idle = np.zeros((cap, lanes), dtype=np.int64)
         self.added = np.zeros(lanes, dtype=np.int64)
+        self._count = np.zeros(lanes, dtype=np.int64)  # active units per lane
         self.pruned = np.zeros(lanes, dtype=np.int64)
         self.used = 0  # slots [0, used) may be active in some lane; the rest are free everywhere
         self._d2, self._phi, self._tmp = (np.empty((cap, lanes)) for _ in range(3))
@@ -109,7 +110,7 @@ class BatchRbfln:
 
     @property
     def n_units(self) -> np.ndarray:
-        return self._active.sum(axis=0)
+        return self._count.copy()
 
     def delta(self, t: float) -> float:
         r = self.ran
@@ -167,12 +168,11 @@ class BatchRbfln:
     def grow(self, X, nearest, error, t, enabled) -> None:
         r = self.ran
         delta = self.delta(t)
-        free = ~self._active
-        add = enabled & (np.abs(error) > r.e_min) & (nearest > delta) & free.any(axis=0)
+        add = enabled & (np.abs(error) > r.e_min) & (nearest > delta) & (self._count < r.max_units)
         if not add.any():
             return
         lanes = np.flatnonzero(add)
-        slots = np.argmax(free[:, lanes], axis=0)
+        slots = np.argmin(self._active[:, lanes], axis=0)  # the lowest free slot
         centre = np.stack(X, axis=-1)[lanes]
         self._centres[slots, lanes] = centre
         sc = centre * self.scale
@@ -186,6 +186,7 @@ class BatchRbfln:
         self._active[slots, lanes] = True
         self._idle[slots, lanes] = 0
         self.added[lanes] += 1
+        self._count[lanes] += 1
         self.used = max(self.used, int(slots.max()) + 1)
 
     def prune(self, phi, enabled) -> None:
@@ -211,7 +212,9 @@ class BatchRbfln:
             self._W[:u][drop] = 0.0
             self._cc[:u][drop] = np.inf
             idle[drop] = 0
-            self.pruned += drop.sum(axis=0)
+            dropped = drop.sum(axis=0)
+            self.pruned += dropped
+            self._count -= dropped
             still = np.flatnonzero(self._active.any(axis=1))
             self.used = int(still[-1]) + 1 if still.size else 0
 
