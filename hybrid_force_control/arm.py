@@ -115,8 +115,12 @@ def normal_rows(p: ArmParams, q1, q2, dq1, dq2, ops: Ops = SCALAR) -> tuple:
     uc1 = -h * dq12 * i00
     r0 = uc0 - (mr0 * e00 + mr1 * e10)
     r1 = uc1 - (mr0 * e01 + mr1 * e11)
-    g1, g2 = gravity_terms(p, c1, c12)
-    return mr0, mr1, r0 * i00 + r1 * i10, r0 * i01 + r1 * i11, i00 * g1 + i10 * g2, (j00, j01, j10, j11)
+    if p.gravity:
+        g1, g2 = gravity_terms(p, c1, c12)
+        g_r = i00 * g1 + i10 * g2
+    else:  # the paper's horizontal plane; 0 shaped like the other outputs
+        g_r = 0.0 * c1
+    return mr0, mr1, r0 * i00 + r1 * i10, r0 * i01 + r1 * i11, g_r, (j00, j01, j10, j11)
 
 
 def _cos_q2(p: ArmParams, x, y):

@@ -120,6 +120,10 @@ class Rbfln:
         if not enabled:
             return
         gw, gv, kw, kv = dt * gain_w * s, dt * gain_v * s, 1.0 - dt * eta, 1.0 - dt * lam
+        if not (gain_w or gain_v):  # the paper's law: decay only (adding the zero terms changes no value)
+            self.W = [kw * w for w in self.W]
+            self.V = [kv * v for v in self.V]
+            return
         self.W = [kw * w + gw * p for p, w in zip(phi, self.W)]
         v0, v1, v2, v3, v4 = self.V
         self.V = [kv * v0 + gv, kv * v1 + gv * X[0], kv * v2 + gv * X[1], kv * v3 + gv * X[2], kv * v4 + gv * X[3]]
@@ -147,7 +151,8 @@ class Rbfln:
         if not enabled or not W:
             return 0
         contribution = [abs(w * p) for w, p in zip(W, phi)]
-        contribution += [0.0] * (len(W) - len(phi))
+        if len(phi) < len(W):
+            contribution += [0.0] * (len(W) - len(phi))
         bound = self.ran.prune_threshold * max(contribution)
         idle = self.idle_steps
         window = self.ran.prune_window
