@@ -14,7 +14,8 @@ so each figure comes with the floor or reference measured beside it.
    The CPU time each process takes per step at the steady state (/proc), the stack's and the floor's.
 4. composed (`hfc run --composed`): the same in one process, and the floor in one process;
    without a bag, /clock every clock_period against /clock every step.
-5. real time at 1 kHz: cycle jitter, command age and deadline misses, as the sim reports them.
+5. real time at 1 kHz: cycle jitter, command age and deadline misses, as the sim reports them;
+   and the same of a plain loop that sleeps to each 1 ms deadline, without ROS: the machine's floor.
 6. recorder: the highest lossless rate into MCAP of the rates tried, against the graph's need
    (the faster lockstep graph's messages per second); and the recorder's CPU time per message
    at that rate, i.e. the rate one core of its own would sustain.
@@ -251,6 +252,22 @@ def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
             "age_ms": [float(m[3]), float(m[4]), float(m[5])], "jitter_ms": [float(m[6]), float(m[7]), float(m[8])]}
 
 
+def sleep_floor(seconds: float, dt: float = 1e-3) -> dict:
+    """A loop without ROS that sleeps to each deadline of a dt period, counted as the sim counts
+    its real-time periods: a miss is an interval over 1.5 dt, jitter is |interval - dt|."""
+    intervals = []
+    last = start = time.monotonic()
+    for k in range(1, int(round(seconds / dt)) + 1):
+        time.sleep(max(start + k * dt - time.monotonic(), 0.0))
+        now = time.monotonic()
+        intervals.append(now - last)
+        last = now
+    gaps = np.array(intervals)
+    jitter = np.abs(gaps - dt) * 1e3
+    return {"periods": len(gaps), "miss_pct": 100.0 * float(np.mean(gaps > 1.5 * dt)),
+            "jitter_ms": [float(np.percentile(jitter, 50)), float(np.percentile(jitter, 99)), float(jitter.max())]}
+
+
 def recorder(tmp: Path, rates: list[int], seconds: float) -> dict:
     """The highest of `rates` (messages/s of JointState) that the recorder takes without a loss."""
     script = ROOT / "benchmarks" / "flood.py"
@@ -316,6 +333,9 @@ def table(r: dict) -> str:
                          f"{rt['miss_pct']:.2f} % | p99 jitter < 0.5 ms, misses < 0.1 % |")
         else:
             lines.append(f"| {label} | did not complete{' (diverged)' if rt['diverged'] else ''} | | | p99 jitter < 0.5 ms |")
+    sf = r["sleep_floor"]
+    lines.append(f"| 1 kHz sleep loop without ROS (the machine's real-time floor) | jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in sf['jitter_ms'])} ms "
+                 f"| misses | {sf['miss_pct']:.2f} % | |")
     rec = r["recorder"]
     need = max(g["steps_per_s"], gg["steps_per_s"]) * topics_per_step()
     lines.append(f"| recorder, lossless into MCAP | {rec['lossless_msgs_per_s']:.0f} msg/s | graph's need {need:.0f} msg/s | "
@@ -348,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
             ("composed", lambda: composed(tmp, duration)),
             ("realtime_composed", lambda: realtime(tmp, min(duration, 5.0), True)),
             ("realtime_graph", lambda: realtime(tmp, min(duration, 5.0), False)),
+            ("sleep_floor", lambda: sleep_floor(min(duration, 5.0))),
             ("recorder", lambda: recorder(tmp, [10000, 20000, 30000, 40000, 50000, 60000], 2.0)),
         ]
         for i, (name, fn) in enumerate(steps, 1):
