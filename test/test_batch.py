@@ -19,7 +19,7 @@ from hybrid_force_control.config import load_scenario
 from hybrid_force_control.engine import Scenario
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.params import ConfigError
-from hybrid_force_control.rbfln import RanParams, Rbfln
+from hybrid_force_control.rbfln import PHI_CUTOFF, RanParams, Rbfln
 from sim_node.plant import ContactParams, DisturbanceParams
 from sim_node.simulator import PlantDiverged
 
@@ -128,6 +128,24 @@ NET_RAN = RanParams(max_units=6, delta_max=1.0, delta_min=0.3, delta_tau=0.05, e
                     prune_threshold=0.05, prune_window=4, input_scale=(1.0, 1.5, 0.5, 0.5))
 GAIN_W, GAIN_V, ETA, LAMBDA = 50.0, 5.0, 0.1, 0.05  # the adaptive law's gains, (3.6)'s decays
 NET_RTOL = 1e-12  # phi and the output's sum in another order
+
+
+def test_batch_network_cuts_phi_where_one_network_does():
+    """At exponents just inside and just beyond PHI_CUTOFF, and for a free slot, BatchRbfln's phi is Rbfln's:
+    exp(-exponent) inside, exactly 0 beyond (and at a free slot)."""
+    ran = dataclasses.replace(NET_RAN, input_scale=(1.0, 1.0, 1.0, 1.0))
+    single, batch = Rbfln(ran), BatchRbfln(ran, 3)
+    origin = tuple(np.zeros(3) for _ in range(4))
+    batch.grow(origin, batch.features(origin)[1], np.ones(3), 0.0, np.array([True, True, False]))  # lane 2 stays empty
+    single.grow((0.0,) * 4, single.features((0.0,) * 4)[1], 1.0, 0.0)
+    sigma = single.widths[0]
+    distances = [sigma * math.sqrt(PHI_CUTOFF * (1 - 1e-9)), sigma * math.sqrt(PHI_CUTOFF * (1 + 1e-9)), 0.5]
+    X = (np.array(distances), np.zeros(3), np.zeros(3), np.zeros(3))
+    phi, _ = batch.features(X)
+    expected = [single.features((d, 0.0, 0.0, 0.0))[0][0] for d in distances[:2]]
+    assert expected[0] > 0.0 and expected[1] == 0.0
+    assert phi[0, 0] == pytest.approx(expected[0], rel=1e-6)
+    assert phi[0, 1] == 0.0 and phi[0, 2] == 0.0  # beyond the cutoff; a free slot
 
 
 def test_batch_network_equals_one_network_per_lane():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hybrid_force_control.params import ConfigError, build
-from hybrid_force_control.rbfln import RanParams, Rbfln
+from hybrid_force_control.rbfln import PHI_CUTOFF, RanParams, Rbfln
 
 DELTA_MAX = 1.0
 DELTA_MIN = 0.1
@@ -293,6 +293,18 @@ def test_output_finite_for_every_accepted_novelty_distance():
     assert phi == [1.0]
     assert np.isfinite(net.output(phi, X))
 
+
+
+def test_unit_beyond_the_cutoff_gives_exactly_zero():
+    """phi = exp(-|s (X - c)|^2 / sigma^2) up to an exponent of PHI_CUTOFF, exactly 0 beyond it."""
+    net = Rbfln(ran())
+    assert grow_at(net, ORIGIN, 1.0)
+    sigma = net.widths[0]
+    inside, beyond = along_q1(sigma * math.sqrt(PHI_CUTOFF * (1 - 1e-9))), along_q1(sigma * math.sqrt(PHI_CUTOFF * (1 + 1e-9)))
+    assert net.features(inside)[0][0] == pytest.approx(math.exp(-PHI_CUTOFF), rel=1e-6)
+    assert net.features(inside)[0][0] > 0.0
+    assert net.features(beyond)[0] == [0.0]
+    assert net.features(along_q1(1e6))[0] == [0.0]
 
 
 def test_empty_network_has_no_features_and_every_input_is_novel():
