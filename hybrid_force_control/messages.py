@@ -325,8 +325,12 @@ def seconds_to_ns(s: float) -> int:
 
 
 def check_joint_state(msg: JointState, names: Sequence[str], g: GuardParams) -> str | None:
-    """Reason to reject a /joint_states message, or None."""
-    return check_joint_message(msg.name, names, [(msg.position, g.max_joint_position), (msg.velocity, g.max_joint_velocity), (msg.effort, g.max_joint_torque)])
+    """Reason to reject a /joint_states message, or None. Its effort may be empty, as
+    sensor_msgs/JointState allows and robot drivers often send: the controllers read q and dq only."""
+    arrays = [(msg.position, g.max_joint_position), (msg.velocity, g.max_joint_velocity)]
+    if len(msg.effort):
+        arrays.append((msg.effort, g.max_joint_torque))
+    return check_joint_message(msg.name, names, arrays)
 
 
 def check_torque(msg: JointState, names: Sequence[str], g: GuardParams) -> str | None:

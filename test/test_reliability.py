@@ -180,6 +180,7 @@ JOINT_STATE_CASES = [
     ("-Inf effort", dict(effort=(-INF, 0.0)), "non_finite"),
     ("3 positions", dict(q=(0.1, 0.2, 0.3)), "wrong_length"),
     ("1 velocity", dict(dq=(0.1,)), "wrong_length"),
+    ("1 effort", dict(effort=(1.0,)), "wrong_length"),  # empty is allowed (test_controllers_answer_a_joint_state_without_effort)
     ("unknown joint names", dict(names=("shoulder", "elbow")), "joint_names"),
     ("reordered joint names", dict(names=("joint2", "joint1")), "joint_names"),
     ("absurd position", dict(q=(1e3, 0.0)), "magnitude"),
@@ -216,6 +217,28 @@ def flood_stamps(t_ns: int) -> tuple[list[int], list[int]]:
 
 
 # ----------------------------------------------------------------------------- bad input, case by case
+
+
+def test_controllers_answer_a_joint_state_without_effort():
+    """sensor_msgs/JointState allows an empty array, and robot drivers often leave effort empty: both
+    controllers answer such a /joint_states with the torque of the same state with its effort filled."""
+    with processes(start("position_controller", PAPER), start("force_controller", PAPER)), probe() as p:
+        js = p.node.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS)
+        f = p.node.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS)
+        taus = [Inbox(p.node, JointState, m.TOPIC_TAU_P), Inbox(p.node, JointState, m.TOPIC_TAU_F)]
+        wait_matched(p, [js, f], taus)
+        full = joint_state(T0_NS)
+        p.spin_until(lambda: js.get_subscription_count() >= 2 and f.get_subscription_count() >= 1, TIMEOUT, "both controllers")
+        js.publish(full)
+        f.publish(wrench(T0_NS))
+        p.spin_until(lambda: all(len(t.msgs) >= 1 for t in taus), TIMEOUT, "the answers to a full state")
+        empty = joint_state(T0_NS + DT_NS, effort=())
+        js.publish(empty)
+        f.publish(wrench(T0_NS + DT_NS))
+        p.spin_until(lambda: all(len(t.msgs) >= 2 for t in taus), TIMEOUT, "the answers to a state without effort")
+        for inbox in taus:  # a rejected state would get no answer
+            assert [m.stamp_ns(msg) for msg in inbox.msgs] == [T0_NS, T0_NS + DT_NS]
+            assert all(np.isfinite(m.effort(msg)).all() for msg in inbox.msgs)
 
 
 def test_position_controller_rejects_each_bad_joint_state_and_counts_it():
