@@ -102,10 +102,11 @@ def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
 
     The formulas are those of arm.py, contact_wrench and disturbance_torque, written out in one
     function body with the plant's numbers bound once: on floats a call is then a few
-    microseconds, several times less than through the separate functions. Terms whose
-    coefficient is zero in this plant (gravity in the paper's horizontal plane, the wall's
-    friction, its damping on the linear model) are left out, not computed as zeros: every
-    operation left out saves its cost on floats and on a batch alike, and changes no result.
+    microseconds, several times less than through the separate functions. Terms that are zero
+    in this plant (gravity in the paper's horizontal plane, the friction of a frictionless wall,
+    and the tool velocity, which only that friction and the unilateral model's damping use) are
+    left out, not computed as zeros: every operation left out saves its cost on floats and on a
+    batch alike, and changes no result.
     """
     arm, c, d = plant.arm, plant.contact, plant.disturbance
     l1, l2, m1, m2, g0 = arm.l1, arm.l2, arm.m1, arm.m2, arm.gravity

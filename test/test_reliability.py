@@ -221,7 +221,7 @@ def flood_stamps(t_ns: int) -> tuple[list[int], list[int]]:
 
 def test_controllers_answer_a_joint_state_without_effort():
     """sensor_msgs/JointState allows an empty array, and robot drivers often leave effort empty: both
-    controllers answer such a /joint_states with the torque of the same state with its effort filled."""
+    controllers answer such a /joint_states as they answer one with its effort filled."""
     with processes(start("position_controller", PAPER), start("force_controller", PAPER)), probe() as p:
         js = p.node.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS)
         f = p.node.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS)
