@@ -219,26 +219,24 @@ def flood_stamps(t_ns: int) -> tuple[list[int], list[int]]:
 # ----------------------------------------------------------------------------- bad input, case by case
 
 
-def test_controllers_answer_a_joint_state_without_effort():
-    """sensor_msgs/JointState allows an empty array, and robot drivers often leave effort empty: both
-    controllers answer such a /joint_states as they answer one with its effort filled."""
-    with processes(start("position_controller", PAPER), start("force_controller", PAPER)), probe() as p:
+@pytest.mark.parametrize("node, answer", [("position_controller", m.TOPIC_TAU_P), ("force_controller", m.TOPIC_TAU_F)])
+def test_controllers_answer_a_joint_state_without_effort(node, answer):
+    """sensor_msgs/JointState allows an empty array, and robot drivers often leave effort empty: each
+    controller answers such a /joint_states as it answers one with its effort filled."""
+    with processes(start(node, PAPER)), probe() as p:
         js = p.node.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS)
-        f = p.node.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS)
-        taus = [Inbox(p.node, JointState, m.TOPIC_TAU_P), Inbox(p.node, JointState, m.TOPIC_TAU_F)]
-        wait_matched(p, [js, f], taus)
-        full = joint_state(T0_NS)
-        p.spin_until(lambda: js.get_subscription_count() >= 2 and f.get_subscription_count() >= 1, TIMEOUT, "both controllers")
-        js.publish(full)
-        f.publish(wrench(T0_NS))
-        p.spin_until(lambda: all(len(t.msgs) >= 1 for t in taus), TIMEOUT, "the answers to a full state")
-        empty = joint_state(T0_NS + DT_NS, effort=())
-        js.publish(empty)
-        f.publish(wrench(T0_NS + DT_NS))
-        p.spin_until(lambda: all(len(t.msgs) >= 2 for t in taus), TIMEOUT, "the answers to a state without effort")
-        for inbox in taus:  # a rejected state would get no answer
-            assert [m.stamp_ns(msg) for msg in inbox.msgs] == [T0_NS, T0_NS + DT_NS]
-            assert all(np.isfinite(m.effort(msg)).all() for msg in inbox.msgs)
+        wr = p.node.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS)
+        tau = Inbox(p.node, JointState, answer)
+        wait_matched(p, [js] if node == "position_controller" else [js, wr], [tau])
+
+        def send(t_ns: int, **kwargs) -> None:
+            js.publish(joint_state(t_ns, **kwargs))
+            if node == "force_controller":
+                wr.publish(wrench(t_ns))
+
+        exchange(p, tau, lambda: send(T0_NS), [T0_NS], "a state with effort")
+        answered = exchange(p, tau, lambda: send(T0_NS + DT_NS, effort=()), [T0_NS + DT_NS], "a state without effort")  # rejected: no answer
+        assert np.isfinite(m.effort(answered[0])).all()
 
 
 def test_position_controller_rejects_each_bad_joint_state_and_counts_it():
