@@ -46,6 +46,7 @@ class SimParams:
         every = self.clock_period / self.dt
         if round(every) < 1 or abs(round(every) - every) > 1e-9 * every:
             raise ConfigError(f"clock_period = {self.clock_period} s must be a whole multiple of dt = {self.dt} s")
+        object.__setattr__(self, "clock_every", round(every))  # steps from one /clock message to the next
 
     @property
     def dt_ns(self) -> int:
@@ -53,7 +54,7 @@ class SimParams:
 
     def clock_at(self, k: int) -> bool:
         """Whether step k's state comes with a /clock message: every clock_period, from step 0."""
-        return k % round(self.clock_period / self.dt) == 0
+        return k % self.clock_every == 0
 
     @property
     def steps(self) -> int:
