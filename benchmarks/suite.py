@@ -42,6 +42,8 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import check_groups
 
+from flood import cpu_s  # benchmarks/flood.py: this script's directory is on the path
+
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 HFC = str(VENV_BIN / "hfc")
@@ -56,7 +58,7 @@ GROUP = "sim_node,torque_mixer"
 def topics_per_step() -> float:
     """Messages the graph publishes per step: one on every topic but /clock, which comes every clock_period."""
     sim = load_scenario(PAPER).sim
-    return len(m.TOPIC_TYPES) - 1 + 1 / round(sim.clock_period / sim.dt)
+    return len(m.TOPIC_TYPES) - 1 + 1 / sim.clock_every
 
 
 def machine() -> str:
@@ -136,7 +138,6 @@ def watch(argv: list[str], name_of, pacer: str) -> tuple[str, dict[str, int], di
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     peak: dict[str, int] = {}
     samples: list[tuple[float, dict[str, float]]] = []
-    tick = os.sysconf("SC_CLK_TCK")
     while proc.poll() is None:
         cpu: dict[str, float] = {}
         for pid in os.listdir("/proc"):
@@ -147,11 +148,10 @@ def watch(argv: list[str], name_of, pacer: str) -> tuple[str, dict[str, int], di
                 if name is None:
                     continue
                 status = Path(f"/proc/{pid}/status").read_text()
-                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                cpu[name] = cpu_s(int(pid))
             except OSError:
                 continue
             peak[name] = max(peak.get(name, 0), int(re.search(r"VmRSS:\s+(\d+)", status)[1]) if "VmRSS" in status else 0)
-            cpu[name] = (int(fields[11]) + int(fields[12])) / tick
         samples.append((time.monotonic(), cpu))
         time.sleep(0.2)
     stdout = proc.stdout.read()
@@ -206,8 +206,6 @@ def message_costs() -> dict:
     import rclpy
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import JointState
-
-    from hybrid_force_control import messages as m
 
     def rclpy_message() -> JointState:
         msg = JointState()
@@ -319,7 +317,7 @@ def table(r: dict) -> str:
     lines.append(f"| composed, one process + recorder | {c['steps_per_s']:.0f} steps/s | floor {c['floor_steps_per_s']:.0f} steps/s | "
                  f"{c['ratio']:.2f} | ≥ 3000 steps/s |")
     nb = c["no_bag_steps_per_s"]
-    lines.append(f"| composed, no bag, /clock every 10 ms | {nb['clock_period']:.0f} steps/s | /clock every step {nb['clock_every_step']:.0f} steps/s | "
+    lines.append(f"| composed, no bag, /clock every {1e3 * load_scenario(PAPER).sim.clock_period:g} ms | {nb['clock_period']:.0f} steps/s | /clock every step {nb['clock_every_step']:.0f} steps/s | "
                  f"{nb['clock_period'] / nb['clock_every_step']:.2f} | |")
     mc = r["messages"]
     lines.append(f"| JointState as CDR bytes: build + publish / read | {mc['publish_bytes_us']:.1f} / {mc['take_bytes_us']:.1f} µs | "
