@@ -15,16 +15,13 @@ from hybrid_force_control.bag import BagReader, decode
 from hybrid_force_control.composed import EXECUTORS, LOG_FILE
 from hybrid_force_control.config import read_parameter_file
 from rosutil import SIGINT_RUN_S, interrupt_run
-from test_graph import CLOCK_EVERY, GRAPH_TOPICS, HFC, PAPER, by_topic, hfc
+from test_graph import GRAPH_TOPICS, HFC, PAPER, by_topic, count_of, hfc
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
 
 DURATION = "1.0"  # s of sim time: 1000 lockstep steps
 STEPS = 1000
 
-
-def count_of(topic: str) -> int:
-    return STEPS // CLOCK_EVERY if topic == m.TOPIC_CLOCK else STEPS
 # A per-node override on a gain that shapes the closed loop: had it not reached the position
 # controller, the bag would differ from the offline engine's, which applies it too.
 OVERRIDE = ["--set", "position_controller.kv=[140.0, 140.0]"]
@@ -49,7 +46,7 @@ def test_composed_lockstep_bag_equals_offline_bag(tmp_path, offline, executor):
     assert f"composed lockstep run ({executor} executor" in r.stderr
     got = by_topic(bag)
     for topic, expected in offline["messages"].items():
-        assert len(got[topic]) == len(expected) == count_of(topic), topic
+        assert len(got[topic]) == len(expected) == count_of(topic, STEPS), topic
         mismatch = [i for i, (a, b) in enumerate(zip(got[topic], expected)) if a != b]
         assert mismatch == [], f"{executor} {topic}: first differing sample {mismatch[:1]}"
     assert [m.stamp_ns(s) for s in got[m.TOPIC_JOINT_STATES]] == [k * 1_000_000 for k in range(STEPS)]
@@ -58,7 +55,7 @@ def test_composed_lockstep_bag_equals_offline_bag(tmp_path, offline, executor):
     assert set(GRAPH_TOPICS) | {"/rosout", "/parameter_events", "/diagnostics"} <= set(got)
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
-    assert {t: counts[t] for t in GRAPH_TOPICS} == {t: count_of(t) for t in GRAPH_TOPICS}
+    assert {t: counts[t] for t in GRAPH_TOPICS} == {t: count_of(t, STEPS) for t in GRAPH_TOPICS}
     scenario = read_parameter_file(bag / "scenario.yaml")
     assert scenario["position_controller"]["kv"] == [140.0, 140.0] and scenario["sim_node"]["duration"] == 1.0
     log = (tmp_path / f"composed_{executor}.logs" / LOG_FILE).read_text()

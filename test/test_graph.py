@@ -43,9 +43,9 @@ STEPS = 10_000
 CLOCK_EVERY = 10  # steps between two /clock messages (clock_period 10 ms at dt 1 ms)
 
 
-def count_of(topic: str) -> int:
-    """Messages a 10 s lockstep run publishes on topic."""
-    return STEPS // CLOCK_EVERY if topic == m.TOPIC_CLOCK else STEPS
+def count_of(topic: str, steps: int = STEPS) -> int:
+    """Messages a lockstep run of `steps` steps (10 s by default) publishes on topic."""
+    return steps // CLOCK_EVERY if topic == m.TOPIC_CLOCK else steps
 
 
 def hfc(*args: str, timeout: float = RUN_TIMEOUT) -> subprocess.CompletedProcess:
