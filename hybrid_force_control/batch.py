@@ -65,8 +65,8 @@ class BatchRbfln:
     of each lane (nearest centre, largest contribution, unit count) run along contiguous rows:
     numpy reduces a (500, 40) array along its short last axis 8x slower than a (40, 500) one
     along its first. centres, widths, W, active and idle_steps are lane-first views of them.
-    A free slot has |sC|^2 = inf, so its distance is inf and its phi exp(-inf) = 0: no mask is
-    applied per step. The per-step arithmetic on (units, lanes) arrays writes into buffers kept
+    A free slot has |sC|^2 = inf, so its distance is inf and features() cuts its phi to 0 with
+    the far units': no separate mask of active slots is applied per step. The per-step arithmetic on (units, lanes) arrays writes into buffers kept
     here: fresh temporaries of that size (160 kB at 40 x 500) cost more than the arithmetic (the
     figures are in the commit that made the change). So the phi that features() returns is
     valid until its next call.
