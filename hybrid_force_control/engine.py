@@ -6,6 +6,7 @@ numbers bit for bit.
 """
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass
 from typing import Callable
 
@@ -88,35 +89,35 @@ class ClosedLoop:
 
 PROGRESS_EVERY = 100  # steps between two progress calls
 
+# One row of floats per step, in this order: pairs, then the force loop's signals (ForceState order).
+PAIRS = ("q", "dq", "r", "f", "r_d", "tau_p", "tau_f", "tau")
+SCALARS = ForceState._fields
+WIDTH = 2 * len(PAIRS) + len(SCALARS)
+
 
 def run(scenario: Scenario, progress: Callable[[int, int], None] | None = None) -> Run:
-    """Run the scenario for sim.duration and return every signal."""
+    """Run the scenario for sim.duration and return every signal.
+
+    Each step's signals go into one flat buffer of floats as they come, not into tuples kept to
+    the end, which the garbage collector would walk again and again and which would then need
+    converting one by one. Every value is a float, an int below 2^53 (n_units) or a bool, so
+    the buffer holds each exactly.
+    """
     loop = ClosedLoop.of(scenario)
     n = scenario.sim.steps
-    rows = []
+    values, t_ns = array("d"), array("q")
+    put, stamp, desired = values.extend, t_ns.append, loop.position.desired
     for k in range(n):
         m, t, tau_p, tau_f, tau, fs = loop.step()
-        rows.append((m, loop.position.desired(t)[0], tau_p, tau_f, tau, fs))
+        stamp(m.t_ns)
+        put((*m.q, *m.dq, *m.r, *m.f, *desired(t)[0], *tau_p, *tau_f, *tau, *fs))
         if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == n):
             progress(k + 1, n)
-    return run_from_rows(rows)
-
-
-def run_from_rows(rows: list) -> Run:
-    """A Run from (Measurement, r_d, tau_p, tau_f, tau, ForceState) per step of one run (floats)."""
-    ms, r_d, tau_p, tau_f, tau, fs = zip(*rows) if rows else ((),) * 6
-    fields = ForceState._fields
-    states = dict(zip(fields, zip(*fs))) if fs else {f: () for f in fields}
-    pair = lambda values: np.array(values, dtype=float).reshape(-1, 2)  # noqa: E731  # (N, 2), also for N = 0
-    return Run(
-        t_ns=np.array([m.t_ns for m in ms], dtype=np.int64),
-        q=pair([m.q for m in ms]), dq=pair([m.dq for m in ms]), r=pair([m.r for m in ms]), f=pair([m.f for m in ms]),
-        r_d=pair(r_d), tau_p=pair(tau_p), tau_f=pair(tau_f), tau=pair(tau),
-        e_f=np.asarray(states["e_f"], dtype=float), de_f=np.asarray(states["de_f"], dtype=float),
-        x2=np.asarray(states["x2"], dtype=float), nn_output=np.asarray(states["nn_output"], dtype=float),
-        n_units=np.asarray(states["n_units"]), in_contact=np.asarray(states["in_contact"], dtype=bool),
-        U=np.asarray(states["U"], dtype=float),
-    )
+    table = np.frombuffer(values, dtype=float).reshape(n, WIDTH)
+    pairs = {name: table[:, 2 * i:2 * i + 2].copy() for i, name in enumerate(PAIRS)}
+    column = {name: table[:, 2 * len(PAIRS) + i].copy() for i, name in enumerate(SCALARS)}
+    column["n_units"], column["in_contact"] = column["n_units"].astype(np.int64), column["in_contact"].astype(bool)
+    return Run(t_ns=np.frombuffer(t_ns, dtype=np.int64).copy(), **pairs, **column)
 
 
 def signals(run: Run, scenario: Scenario) -> Signals:

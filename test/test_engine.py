@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hybrid_force_control.config import load_scenario
-from hybrid_force_control.engine import PROGRESS_EVERY, Run, run, run_from_rows, signals
+from hybrid_force_control.engine import PROGRESS_EVERY, Run, run, signals
 from hybrid_force_control.metrics import compute
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -149,10 +149,10 @@ def test_run_has_one_row_per_period_with_documented_shapes():
 
 def test_run_from_no_rows_is_an_empty_run():
     """A run of zero steps has arrays of zero rows with the same trailing shapes."""
-    r = run_from_rows([])
+    r = run(short("paper_pd", 0.0))
     assert isinstance(r, Run)
     assert r.t_ns.shape == (0,) and r.q.shape == (0, 2) and r.tau.shape == (0, 2) and r.U.shape == (0,)
-    assert run(short("paper_pd", 0.0)).q.shape == (0, 2)
+    assert r.n_units.dtype == np.int64 and r.in_contact.dtype == np.bool_
 
 
 def test_progress_is_reported_every_few_steps_and_at_the_end():
