@@ -80,7 +80,7 @@ class BatchRbfln:
         self._W = np.zeros((cap, lanes))
         self.V = np.zeros((lanes, N_INPUTS + 1))
         self._active = np.zeros((cap, lanes), dtype=bool)
-        self._idle = np.zeros((cap, lanes), dtype=np.int64)
+        self._idle = np.zeros((cap, lanes), dtype=np.int32)  # prune_window <= 1e9 fits; half the cost of int64 counts
         self.added = np.zeros(lanes, dtype=np.int64)
         self._count = np.zeros(lanes, dtype=np.int64)  # active units per lane
         self.pruned = np.zeros(lanes, dtype=np.int64)
@@ -173,20 +173,21 @@ class BatchRbfln:
             return
         lanes = np.flatnonzero(add)
         slots = np.argmin(self._active[:, lanes], axis=0)  # the lowest free slot
+        at = slots * add.size + lanes  # flat index into the (units, lanes) arrays: one index for all of them
         centre = np.stack(X, axis=-1)[lanes]
-        self._centres[slots, lanes] = centre
+        self._centres.reshape(-1, N_INPUTS)[at] = centre
         sc = centre * self.scale
-        self._m2sc[:, slots, lanes] = -2.0 * sc.T
-        self._cc[slots, lanes] = np.einsum("li,li->l", sc, sc)
+        self._m2sc.reshape(N_INPUTS, -1)[:, at] = -2.0 * sc.T
+        self._cc.ravel()[at] = np.einsum("li,li->l", sc, sc)
         d = nearest[lanes]
         width = r.kappa * np.where(np.isfinite(d), d, delta)
-        self._widths[slots, lanes] = width
-        self._neg_inv_w2[slots, lanes] = -1.0 / (width * width)
-        self._W[slots, lanes] = error[lanes]
-        self._active[slots, lanes] = True
-        self._idle[slots, lanes] = 0
-        self.added[lanes] += 1
-        self._count[lanes] += 1
+        self._widths.ravel()[at] = width
+        self._neg_inv_w2.ravel()[at] = -1.0 / (width * width)
+        self._W.ravel()[at] = error[lanes]
+        self._active.ravel()[at] = True
+        self._idle.ravel()[at] = 0
+        self.added += add
+        self._count += add
         self.used = max(self.used, int(slots.max()) + 1)
 
     def prune(self, phi, enabled) -> None:
@@ -206,8 +207,8 @@ class BatchRbfln:
             idle *= counting  # one more idle step, or 0 for a unit that contributed (and a free slot)
         else:
             np.copyto(idle, (idle + 1) * counting, where=np.asarray(enabled))  # lanes that are off keep their counts
-        drop = idle >= self.ran.prune_window
-        if drop.any():
+        if idle.max() >= self.ran.prune_window:  # one reduction; the mask only when a unit goes
+            drop = idle >= self.ran.prune_window
             active[drop] = False
             self._W[:u][drop] = 0.0
             self._cc[:u][drop] = np.inf
