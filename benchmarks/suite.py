@@ -76,6 +76,35 @@ def float_op_s() -> float:
     return statistics.median(t) / 1_000_000
 
 
+PARTS = {"force": "force", "sim.advance": "plant RK4", "position": "position", "sim.measure": "sensors", "mixer": "mixer"}
+
+
+def step_parts(scenario) -> dict[str, float]:
+    """µs per step of each part of engine.ClosedLoop.step over one run, each call timed in place
+    (the timer adds ~0.1 µs to each): what the offline step is made of."""
+    from hybrid_force_control.engine import ClosedLoop
+
+    loop = ClosedLoop.of(scenario)
+    spent = dict.fromkeys(PARTS, 0.0)
+    clock = time.perf_counter
+
+    def timed(name: str, call):
+        def wrapper(*args):
+            t0 = clock()
+            out = call(*args)
+            spent[name] += clock() - t0
+            return out
+        return wrapper
+
+    for name in PARTS:
+        owner, _, method = name.partition(".")  # "sim.advance", or "force" for force.step
+        obj, method = getattr(loop, owner), method or "step"
+        setattr(obj, method, timed(name, getattr(obj, method)))
+    for _ in range(scenario.sim.steps):
+        loop.step()
+    return {name: 1e6 * v / scenario.sim.steps for name, v in spent.items()}
+
+
 def offline(repeat: int) -> list[dict]:
     from hybrid_force_control.config import load_scenario
     from hybrid_force_control.engine import run
@@ -92,7 +121,7 @@ def offline(repeat: int) -> list[dict]:
         wall = statistics.median(walls)
         step = wall / scenario.sim.steps
         rows.append({"scenario": path.name, "wall_s": wall, "x_real_time": scenario.sim.duration / wall,
-                     "step_us": step * 1e6, "step_in_float_ops": step / op})
+                     "step_us": step * 1e6, "step_in_float_ops": step / op, "parts_us": step_parts(scenario)})
     return rows
 
 
@@ -301,6 +330,9 @@ def table(r: dict) -> str:
         lines.append(f"| offline engine, {row['scenario']} (10 s) | {row['wall_s']:.3f} s, {row['step_us']:.1f} µs/step | real time | "
                      f"{row['x_real_time']:.1f}× | ≥ 50× |")
         lines.append(f"| offline step, {row['scenario']} | {row['step_us']:.1f} µs | one float `a*b+c` | {row['step_in_float_ops']:.0f} | |")
+        parts = row["parts_us"]
+        lines.append(f"| offline step by part, {row['scenario']} | " + ", ".join(f"{PARTS[n]} {v:.1f}" for n, v in sorted(parts.items(), key=lambda kv: -kv[1]))
+                     + f" µs | the step, {row['step_us']:.1f} µs | {sum(parts.values()) / row['step_us']:.2f} | |")
     b = r["batched"]
     lines.append(f"| batched engine, {b['runs']} runs × 10 s, {b['workers']} processes | {b['wall_s']:.1f} s | 10 s | "
                  f"{b['wall_s'] / 10.0:.2f} of the goal | ≤ 10 s |")
