@@ -81,7 +81,8 @@ PARTS = {"force": "force", "sim.advance": "plant RK4", "position": "position", "
 
 def step_parts(scenario) -> dict[str, float]:
     """µs per step of each part of engine.ClosedLoop.step over one run, each call timed in place
-    (the timer adds ~0.1 µs to each): what the offline step is made of."""
+    with perf_counter: what the offline step is made of. The table sets their sum against the
+    untimed step of offline()."""
     from hybrid_force_control.engine import ClosedLoop
 
     loop = ClosedLoop.of(scenario)

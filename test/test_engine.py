@@ -147,7 +147,7 @@ def test_run_has_one_row_per_period_with_documented_shapes():
     assert r.n_units.max() > 0
 
 
-def test_run_from_no_rows_is_an_empty_run():
+def test_a_run_of_no_steps_is_empty():
     """A run of zero steps has arrays of zero rows with the same trailing shapes."""
     r = run(short("paper_pd", 0.0))
     assert isinstance(r, Run)
