@@ -7,7 +7,8 @@ so each figure comes with the floor or reference measured beside it.
 1. offline engine: the 10 s paper scenarios as a multiple of real time; one step against one
    Python float multiply-add (the interpreter's own unit of cost). A JointState built and
    published, and taken, as CDR bytes (messages.py) against as an rclpy message object.
-2. batched engine: N runs of the paper RBFLN-HJI scenario with varied plants, over every core.
+2. batched engine: N runs of the paper RBFLN-HJI scenario with varied plants, over every core; a
+   step of the batches against one numpy call at the batch's width.
 3. lockstep over DDS, one process per node, with the recorder: steps/s, and the zero-compute
    floor (benchmarks/floor.py, same topology and message types) measured right after it; then
    the same with sim_node and torque_mixer in one process (`--group`), against that floor.
@@ -126,18 +127,29 @@ def offline(repeat: int) -> list[dict]:
     return rows
 
 
+def numpy_op_s(n: int) -> float:
+    """Median time of one np.multiply(a, b, out=c) on n floats, s: numpy's cost per call at a batch's width."""
+    t = timeit.repeat("multiply(a, b, out=c)", globals={"multiply": np.multiply, "a": np.ones(n), "b": np.ones(n), "c": np.empty(n)},
+                      number=100_000, repeat=5)
+    return statistics.median(t) / 100_000
+
+
 def batched(n: int) -> dict:
     from hybrid_force_control import sweep
     from hybrid_force_control.config import load_scenario
 
     base = load_scenario(PAPER)
     workers = os.cpu_count() or 1
+    lanes = -(-n // workers)
+    op = numpy_op_s(lanes)
     t0 = time.perf_counter()
-    results = sweep.run_sweep({"paper_rbfln_hji": base}, sweep.Ranges(), n, 0, -(-n // workers), workers=workers)
+    results = sweep.run_sweep({"paper_rbfln_hji": base}, sweep.Ranges(), n, 0, lanes, workers=workers)
     wall = time.perf_counter() - t0
     rows = results["paper_rbfln_hji"]
-    return {"runs": n, "workers": workers, "wall_s": wall, "runs_per_s": n / wall,
-            "x_real_time_total": n * base.sim.duration / wall, "converged": sum(r["converged"] for r in rows)}
+    step = wall / base.sim.steps  # the processes step their batches side by side
+    return {"runs": n, "workers": workers, "lanes": lanes, "wall_s": wall, "runs_per_s": n / wall,
+            "x_real_time_total": n * base.sim.duration / wall, "converged": sum(r["converged"] for r in rows),
+            "step_us": step * 1e6, "step_in_numpy_ops": step / op}
 
 
 def steps_per_s(log: Path) -> float:
@@ -337,6 +349,8 @@ def table(r: dict) -> str:
     b = r["batched"]
     lines.append(f"| batched engine, {b['runs']} runs × 10 s, {b['workers']} processes | {b['wall_s']:.1f} s | 10 s | "
                  f"{b['wall_s'] / 10.0:.2f} of the goal | ≤ 10 s |")
+    lines.append(f"| batched step, {b['lanes']} lanes per process (wall ÷ steps) | {b['step_us']:.0f} µs | one numpy multiply on {b['lanes']} floats | "
+                 f"{b['step_in_numpy_ops']:.0f} | |")
     g, gg = r["graph"], r["graph_grouped"]
     for row, label in ((g, "5 processes"), (gg, f"4 processes (`--group {GROUP}`)")):
         lines.append(f"| lockstep, {label} + recorder | {row['steps_per_s']:.0f} steps/s | floor {row['floor_steps_per_s']:.0f} steps/s | "
