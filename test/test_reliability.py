@@ -54,6 +54,8 @@ FLOOD_STEP_NS = MIN_PERIOD_NS // 5  # a flood at 5x the fastest accepted rate
 FLOOD = 20  # messages per flood: 4 of them are MIN_PERIOD_NS apart and accepted
 T0_NS = 1_000 * 10**9  # ns, controller tests start here so that stale stamps stay positive
 TIMEOUT = 20.0  # s, for discovery and answers on a loaded machine
+ANSWER_RETRY_S = 2.0  # s without an answer after which first_exchange sends its message again
+SETTLE_S = 0.5  # s that first_exchange waits for copies of an answer it asked for twice
 NAN, INF = math.nan, math.inf
 Q, DQ, EFFORT = (0.45, -1.05), (0.1, -0.2), (1.0, -2.0)
 OK, WARN = DiagnosticStatus.OK, DiagnosticStatus.WARN
@@ -138,6 +140,34 @@ def exchange(p, inbox: Inbox, send: Callable[[], None], expect: list[int], what:
     p.spin_until(lambda: len(inbox.msgs) >= start_len + len(expect), TIMEOUT, f"the answer after {what}")
     assert inbox.stamps(start_len) == expect, what
     return inbox.msgs[start_len:]
+
+
+def first_exchange(p, inbox: Inbox, send: Callable[[], None], stamp: int, what: str):
+    """The answer, stamped `stamp`, to the first valid message: send() publishes it again every
+    ANSWER_RETRY_S until the answer comes.
+
+    wait_matched sees the node's publisher from this side only. The node's writer may match this
+    side's reader a little later, and a volatile writer does not send what it wrote before the
+    match, so the node's first answer can be lost (as a service's first response can, see
+    rosutil.Probe.call). A node answers a repeated stamp with the answer it sent, so the same
+    message is sent again. Copies of the answer still on the way are waited out, so that the next
+    exchange counts from a quiet inbox.
+    """
+    start_len = len(inbox.msgs)
+    deadline = time.monotonic() + TIMEOUT
+    sent = 0
+    while len(inbox.msgs) == start_len:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {TIMEOUT} s waiting for the answer after {what}")
+        send()
+        sent += 1
+        retry = min(time.monotonic() + ANSWER_RETRY_S, deadline)
+        while len(inbox.msgs) == start_len and time.monotonic() < retry:
+            p.executor.spin_once(timeout_sec=0.02)
+    if sent > 1:
+        p.spin_for(SETTLE_S)
+    assert set(inbox.stamps(start_len)) == {stamp}, what
+    return inbox.msgs[start_len]
 
 
 def wait_matched(p, pubs, inboxes) -> None:
@@ -234,7 +264,7 @@ def test_controllers_answer_a_joint_state_without_effort(node, answer):
             if node == "force_controller":
                 wr.publish(wrench(t_ns))
 
-        exchange(p, tau, lambda: send(T0_NS), [T0_NS], "a state with effort")
+        first_exchange(p, tau, lambda: send(T0_NS), T0_NS, "a state with effort")
         answered = exchange(p, tau, lambda: send(T0_NS + DT_NS, effort=()), [T0_NS + DT_NS], "a state without effort")  # rejected: no answer
         assert np.isfinite(m.effort(answered[0])).all()
 
@@ -248,7 +278,7 @@ def test_position_controller_rejects_each_bad_joint_state_and_counts_it():
         diag = DiagnosticsInbox(p.node)
         wait_matched(p, [js], [tau, diag])
         t = T0_NS
-        first = exchange(p, tau, lambda: js.publish(joint_state(t)), [t], "the first state")[0]
+        first = first_exchange(p, tau, lambda: js.publish(joint_state(t)), t, "the first state")
         counts: dict[tuple[str, str], int] = {}
         for label, kwargs, _reason in JOINT_STATE_CASES:  # the bad one and a good one share a stamp
             t += DT_NS
@@ -300,7 +330,7 @@ def test_force_controller_rejects_each_bad_input_and_counts_it():
             wr.publish(wrench(t_ns))
 
         t = T0_NS
-        exchange(p, tau, lambda: pair(t), [t], "the first pair")
+        first_exchange(p, tau, lambda: pair(t), t, "the first pair")
         counts: dict[tuple[str, str], int] = {}
         for label, kwargs, _reason in JOINT_STATE_CASES:  # bad state, its good wrench, then the good state
             t += DT_NS
@@ -356,7 +386,7 @@ def test_torque_mixer_rejects_each_bad_torque_and_counts_it():
             tf.publish(torque(t_ns, tau_f))
 
         t = T0_NS
-        exchange(p, cmd, lambda: pair(t), [t], "the first pair")
+        first_exchange(p, cmd, lambda: pair(t), t, "the first pair")
         counts: dict[tuple[str, str], int] = {}
         for topic, (pub, good) in pubs.items():
             for label, kwargs, _reason in TORQUE_CASES:  # the bad torque, then a good pair with its stamp
