@@ -38,7 +38,12 @@ class Inbox:
 
 
 def wait_matched(p, pubs, subs) -> None:
+    """Wait until this side sees the node on every topic, then QUIET more: the node's writers may
+    match this side's readers a little later, and a volatile writer does not send what it wrote
+    before the match (test_reliability.first_exchange resends instead; here the first messages
+    are part of what the tests assert)."""
     p.spin_until(lambda: all(x.get_subscription_count() > 0 for x in pubs) and all(s.sub.get_publisher_count() > 0 for s in subs), TIMEOUT, "the node to connect")
+    p.spin_for(QUIET)
 
 
 def state_msg(k: int, q, dq) -> JointState:
