@@ -29,6 +29,7 @@ from hybrid_force_control.mixer import Mixer
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.position import PositionController
 from hybrid_force_control.rbfln import N_INPUTS, PHI_CUTOFF, RanParams
+from hybrid_force_control.timebase import ns_to_s
 from sim_node.simulator import Simulator
 
 
@@ -266,20 +267,19 @@ def run_batch(scenarios: Sequence[Scenario], progress: Callable[[int, int], None
     n = first.sim.steps
     f, x, y = (np.empty((n, lanes)) for _ in range(3))
     units = np.empty((n, lanes), dtype=np.int16)
-    y_d = np.empty(n)
     peak = np.zeros((lanes, 2))
     with np.errstate(all="ignore"):  # a diverging lane turns NaN; the others go on
         for k in range(n):
-            m, t, _, _, tau, fs = loop.step()
+            m, _, _, _, tau, fs = loop.step()
             f[k], x[k], y[k] = m.f[0], m.r[0], m.r[1]
             units[k] = fs.n_units
-            y_d[k] = loop.position.desired(t)[0][1]
             np.maximum(peak[:, 0], np.abs(tau[0]), out=peak[:, 0])
             np.maximum(peak[:, 1], np.abs(tau[1]), out=peak[:, 1])
             if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == n):
                 progress(k + 1, n)
     contact = plant.contact
+    t = ns_to_s(np.arange(n) * first.sim.dt_ns)
     return BatchRun(
-        t=np.arange(n) * first.sim.dt_ns / 1e9, f=f, x=x, y=y, y_d=y_d, n_units=units, peak_tau=peak,
+        t=t, f=f, x=x, y=y, y_d=loop.position.desired(t)[0][1], n_units=units, peak_tau=peak,
         f_d=first.force.f_d, x_d=np.broadcast_to(contact.wall_x + first.force.f_d / contact.wall_stiffness, (lanes,)),
     )

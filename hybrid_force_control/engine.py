@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from hybrid_force_control.arm import ArmParams
+from hybrid_force_control.arm import ArmParams, vec2
 from hybrid_force_control.force import ForceConfig, ForceController, ForceState
 from hybrid_force_control.metrics import Signals
 from hybrid_force_control.mixer import Mixer, MixerConfig
@@ -90,7 +90,7 @@ class ClosedLoop:
 PROGRESS_EVERY = 100  # steps between two progress calls
 
 # One row of floats per step, in this order: pairs, then the force loop's signals (ForceState order).
-PAIRS = ("q", "dq", "r", "f", "r_d", "tau_p", "tau_f", "tau")
+PAIRS = ("q", "dq", "r", "f", "tau_p", "tau_f", "tau")
 SCALARS = ForceState._fields
 WIDTH = 2 * len(PAIRS) + len(SCALARS)
 
@@ -105,19 +105,21 @@ def run(scenario: Scenario, progress: Callable[[int, int], None] | None = None) 
     """
     loop = ClosedLoop.of(scenario)
     n = scenario.sim.steps
-    values, t_ns = array("d"), array("q")
-    put, stamp, desired = values.extend, t_ns.append, loop.position.desired
+    values, stamps = array("d"), array("q")
+    put, stamp = values.extend, stamps.append
     for k in range(n):
         m, t, tau_p, tau_f, tau, fs = loop.step()
         stamp(m.t_ns)
-        put((*m.q, *m.dq, *m.r, *m.f, *desired(t)[0], *tau_p, *tau_f, *tau, *fs))
+        put((*m.q, *m.dq, *m.r, *m.f, *tau_p, *tau_f, *tau, *fs))
         if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == n):
             progress(k + 1, n)
     table = np.frombuffer(values, dtype=float).reshape(n, WIDTH)
     pairs = {name: table[:, 2 * i:2 * i + 2].copy() for i, name in enumerate(PAIRS)}
     column = {name: table[:, 2 * len(PAIRS) + i].copy() for i, name in enumerate(SCALARS)}
     column["n_units"], column["in_contact"] = column["n_units"].astype(np.int64), column["in_contact"].astype(bool)
-    return Run(t_ns=np.frombuffer(t_ns, dtype=np.int64).copy(), **pairs, **column)
+    t_ns = np.frombuffer(stamps, dtype=np.int64).copy()
+    (x_d, y_d), _ = loop.position.desired(ns_to_s(t_ns))  # the path at every t_k at once (the same floats)
+    return Run(t_ns=t_ns, r_d=vec2(x_d, y_d), **pairs, **column)
 
 
 def signals(run: Run, scenario: Scenario) -> Signals:

@@ -61,14 +61,15 @@ def signals_from_bag(path: str | Path, scenario: Scenario) -> Signals:
     command = {m.stamp_ns(c): m.effort(c) for c in msgs[m.TOPIC_COMMAND]}
     units = {m.stamp_ns(s): s.position[m.STATE_NAMES.index("n_units")] for s in msgs[m.TOPIC_FORCE_STATE]}
     t_ns = np.array(sorted(t for t in command if t in wrench and t in pose))  # the completed steps
+    t_s = ns_to_s(t_ns)
     position = PositionController(scenario.position)
     contact = scenario.plant.contact
     f_d = scenario.force.f_d
     return Signals(
-        t=t_ns / 1e9,
+        t=t_s,
         f=np.array([wrench[t] for t in t_ns]),
         r=np.array([pose[t] for t in t_ns]),
-        y_d=np.array([position.desired(ns_to_s(int(t)))[0][1] for t in t_ns]),
+        y_d=position.desired(t_s)[0][1],
         tau=np.array([command[t] for t in t_ns]),
         n_units=np.array([units.get(t, 0) for t in t_ns]),
         f_d=f_d,
