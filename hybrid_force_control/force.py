@@ -129,6 +129,8 @@ class ForceController:
         self.arm = arm
         self.net.configure(ran)
         self.robust_gain = 1.0 / (2.0 * config.gamma**2) + config.theta  # (3.7)
+        self.pd = config.controller == "pd"
+        self.guarded = config.contact_transition == "guarded"
         adaptive = config.learning_law == "adaptive"
         self.gain_w = config.gain_w if adaptive else 0.0
         self.gain_v = config.gain_v if adaptive else 0.0
@@ -141,8 +143,8 @@ class ForceController:
         dt = 0.0 if self.t_prev is None else max(t - self.t_prev, 0.0)
         self.t_prev = t
         (q1, q2), (v1, v2) = q, dq
-        guarded = c.contact_transition == "guarded"
-        if c.controller == "pd" and not guarded:  # the law needs J only, not the normal rows of (2.5)
+        pd, guarded = self.pd, self.guarded
+        if pd and not guarded:  # the law needs J only, not the normal rows of (2.5)
             _, _, j00, j01, j10, j11 = kinematics(self.arm, q1, q2, ops)
         else:
             mr0, mr1, cr0, cr1, g_r, (j00, j01, j10, j11) = normal_rows(self.arm, q1, q2, v1, v2, ops)
@@ -156,7 +158,7 @@ class ForceController:
         x2 = de_f + c.alpha * e_f  # (2.8)
         in_contact = f_n > c.contact_threshold if guarded else True
         nn = 0.0 * e_f
-        if c.controller == "pd":
+        if pd:
             U = c.f_d - c.pd_p * e_f - c.pd_d * de_f
         else:
             X = (q1, q2, v1, v2)
