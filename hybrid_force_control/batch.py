@@ -67,10 +67,11 @@ class BatchRbfln:
     numpy reduces a (500, 40) array along its short last axis 8x slower than a (40, 500) one
     along its first. centres, widths, W, active and idle_steps are lane-first views of them.
     A free slot has |sC|^2 = inf, so its distance is inf and features() cuts its phi to 0 with
-    the far units': no separate mask of active slots is applied per step. The per-step arithmetic on (units, lanes) arrays writes into buffers kept
-    here: fresh temporaries of that size (160 kB at 40 x 500) cost more than the arithmetic (the
-    figures are in the commit that made the change). So the phi that features() returns is
-    valid until its next call.
+    the far units': no separate mask of active slots is applied per step. The per-step
+    arithmetic on (units, lanes) arrays writes into buffers kept here: fresh temporaries of that
+    size (160 kB at 40 x 500) cost more than the arithmetic (the figures are in the commit that
+    made the change). So the phi that features() returns is valid until its next call. A lane's
+    unit count is added - pruned.
     """
 
     def __init__(self, ran: RanParams, lanes: int) -> None:
@@ -83,7 +84,6 @@ class BatchRbfln:
         self._active = np.zeros((cap, lanes), dtype=bool)
         self._idle = np.zeros((cap, lanes), dtype=np.int32)  # prune_window <= 1e9 fits; half the cost of int64 counts
         self.added = np.zeros(lanes, dtype=np.int64)
-        self._count = np.zeros(lanes, dtype=np.int64)  # active units per lane
         self.pruned = np.zeros(lanes, dtype=np.int64)
         self.used = 0  # slots [0, used) may be active in some lane; the rest are free everywhere
         self._d2, self._phi, self._tmp = (np.empty((cap, lanes)) for _ in range(3))
@@ -111,7 +111,7 @@ class BatchRbfln:
 
     @property
     def n_units(self) -> np.ndarray:
-        return self._count.copy()
+        return self.added - self.pruned
 
     def delta(self, t: float) -> float:
         r = self.ran
@@ -169,7 +169,7 @@ class BatchRbfln:
     def grow(self, X, nearest, error, t, enabled) -> None:
         r = self.ran
         delta = self.delta(t)
-        add = enabled & (np.abs(error) > r.e_min) & (nearest > delta) & (self._count < r.max_units)
+        add = enabled & (np.abs(error) > r.e_min) & (nearest > delta) & (self.added - self.pruned < r.max_units)
         if not add.any():
             return
         lanes = np.flatnonzero(add)
@@ -188,7 +188,6 @@ class BatchRbfln:
         self._active.ravel()[at] = True
         self._idle.ravel()[at] = 0
         self.added += add
-        self._count += add
         self.used = max(self.used, int(slots.max()) + 1)
 
     def prune(self, phi, enabled) -> None:
@@ -214,9 +213,7 @@ class BatchRbfln:
             self._W[:u][drop] = 0.0
             self._cc[:u][drop] = np.inf
             idle[drop] = 0
-            dropped = drop.sum(axis=0)
-            self.pruned += dropped
-            self._count -= dropped
+            self.pruned += drop.sum(axis=0)
             still = np.flatnonzero(self._active.any(axis=1))
             self.used = int(still[-1]) + 1 if still.size else 0
 
