@@ -4,7 +4,7 @@ Prints a Markdown table (and writes benchmarks/results.json); with --update-read
 replaces the README's benchmark block. Nothing here asserts a time: the machines are shared,
 so each figure comes with the floor or reference measured beside it.
 
-1. offline engine: the 10 s paper scenarios as a multiple of real time; one step against one
+1. offline engine: the paper scenarios (10 s) as a multiple of real time; one step against one
    Python float multiply-add (the interpreter's own unit of cost). A JointState built and
    published, and taken, as CDR bytes (messages.py) against as an rclpy message object.
 2. batched engine: N runs of the paper RBFLN-HJI scenario with varied plants, over every core; a
@@ -108,7 +108,6 @@ def step_parts(scenario) -> dict[str, float]:
 
 
 def offline(repeat: int) -> list[dict]:
-    from hybrid_force_control.config import load_scenario
     from hybrid_force_control.engine import run
 
     rows = []
@@ -122,7 +121,7 @@ def offline(repeat: int) -> list[dict]:
             walls.append(time.perf_counter() - t0)
         wall = statistics.median(walls)
         step = wall / scenario.sim.steps
-        rows.append({"scenario": path.name, "wall_s": wall, "x_real_time": scenario.sim.duration / wall,
+        rows.append({"scenario": path.name, "duration_s": scenario.sim.duration, "wall_s": wall, "x_real_time": scenario.sim.duration / wall,
                      "step_us": step * 1e6, "step_in_float_ops": step / op, "parts_us": step_parts(scenario)})
     return rows
 
@@ -136,7 +135,6 @@ def numpy_op_s(n: int) -> float:
 
 def batched(n: int) -> dict:
     from hybrid_force_control import sweep
-    from hybrid_force_control.config import load_scenario
 
     base = load_scenario(PAPER)
     workers = os.cpu_count() or 1
@@ -147,7 +145,7 @@ def batched(n: int) -> dict:
     wall = time.perf_counter() - t0
     rows = results["paper_rbfln_hji"]
     step = wall / base.sim.steps  # the processes step their batches side by side
-    return {"runs": n, "workers": workers, "lanes": lanes, "wall_s": wall, "runs_per_s": n / wall,
+    return {"runs": n, "duration_s": base.sim.duration, "workers": workers, "lanes": lanes, "wall_s": wall, "runs_per_s": n / wall,
             "x_real_time_total": n * base.sim.duration / wall, "converged": sum(r["converged"] for r in rows),
             "step_us": step * 1e6, "step_in_numpy_ops": step / op}
 
@@ -331,6 +329,11 @@ def recorder(tmp: Path, rates: list[int], seconds: float) -> dict:
     return {"lossless_msgs_per_s": best, "cpu_us_per_msg": cpu_us if best else None, "tried": tried}
 
 
+def largest_first(values: dict[str, float], fmt: str) -> str:
+    """'name value, ...' with the largest value first."""
+    return ", ".join(f"{n} {v:{fmt}}" for n, v in sorted(values.items(), key=lambda kv: -kv[1]))
+
+
 def table(r: dict) -> str:
     off = r["offline"]
     lines = [
@@ -340,14 +343,14 @@ def table(r: dict) -> str:
         "|---|---|---|---:|---|",
     ]
     for row in off:
-        lines.append(f"| offline engine, {row['scenario']} (10 s) | {row['wall_s']:.3f} s, {row['step_us']:.1f} µs/step | real time | "
+        lines.append(f"| offline engine, {row['scenario']} ({row['duration_s']:g} s) | {row['wall_s']:.3f} s, {row['step_us']:.1f} µs/step | real time | "
                      f"{row['x_real_time']:.1f}× | ≥ 50× |")
         lines.append(f"| offline step, {row['scenario']} | {row['step_us']:.1f} µs | one float `a*b+c` | {row['step_in_float_ops']:.0f} | |")
         parts = row["parts_us"]
-        lines.append(f"| offline step by part, {row['scenario']} | " + ", ".join(f"{PARTS[n]} {v:.1f}" for n, v in sorted(parts.items(), key=lambda kv: -kv[1]))
+        lines.append(f"| offline step by part, {row['scenario']} | " + largest_first({PARTS[n]: v for n, v in parts.items()}, ".1f")
                      + f" µs | the step, {row['step_us']:.1f} µs | {sum(parts.values()) / row['step_us']:.2f} | |")
     b = r["batched"]
-    lines.append(f"| batched engine, {b['runs']} runs × 10 s, {b['workers']} processes | {b['wall_s']:.1f} s | 10 s | "
+    lines.append(f"| batched engine, {b['runs']} runs × {b['duration_s']:g} s, {b['workers']} processes | {b['wall_s']:.1f} s | 10 s | "
                  f"{b['wall_s'] / 10.0:.2f} of the goal | ≤ 10 s |")
     lines.append(f"| batched step, {b['lanes']} lanes per process (wall ÷ steps) | {b['step_us']:.0f} µs | one numpy multiply on {b['lanes']} floats | "
                  f"{b['step_in_numpy_ops']:.0f} | |")
@@ -357,8 +360,7 @@ def table(r: dict) -> str:
                      f"{row['ratio']:.2f} | ≥ 0.8; ≥ 1000 steps/s |")
     cpu, floor_cpu = g["cpu_us_per_step"], g["floor_cpu_us_per_step"]
     lines.append(f"| CPU per lockstep step, 5 processes + recorder, steady state | {sum(cpu.values()):.0f} µs: "
-                 + ", ".join(f"{n} {v:.0f}" for n, v in sorted(cpu.items(), key=lambda kv: -kv[1]))
-                 + f" | floor {sum(floor_cpu.values()):.0f} µs: " + ", ".join(f"{n} {v:.0f}" for n, v in sorted(floor_cpu.items(), key=lambda kv: -kv[1]))
+                 + largest_first(cpu, ".0f") + f" | floor {sum(floor_cpu.values()):.0f} µs: " + largest_first(floor_cpu, ".0f")
                  + f" | {sum(cpu.values()) / sum(floor_cpu.values()):.2f} | |")
     c = r["composed"]
     lines.append(f"| composed, one process + recorder | {c['steps_per_s']:.0f} steps/s | floor {c['floor_steps_per_s']:.0f} steps/s | "
