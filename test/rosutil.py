@@ -12,6 +12,7 @@ from typing import Callable, Iterator, Sequence
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
+from hybrid_force_control import messages as m
 from hybrid_force_control.graph import executable, ros_environment, stop_processes
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -19,6 +20,7 @@ CONFIG = ROOT / "config"
 
 
 CALL_RETRY_S = 5.0  # s without a response after which a service request is sent again (Probe.call)
+CONNECT_TIMEOUT = 20.0  # s, for discovery on a loaded machine (wait_matched)
 
 
 class Probe:
@@ -68,6 +70,31 @@ class Probe:
     def close(self) -> None:
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+class Inbox:
+    """Messages received on one topic, in arrival order."""
+
+    def __init__(self, node, msg_type, topic: str) -> None:
+        self.msgs: list = []
+        self.sub = node.create_subscription(msg_type, topic, self.msgs.append, m.QOS)
+
+    def stamps(self, start: int = 0) -> list[int]:
+        return [m.stamp_ns(x) for x in self.msgs[start:]]
+
+
+def wait_matched(p: Probe, pubs, inboxes, settle: float = 0.0) -> None:
+    """Wait until this side sees the node on every topic: a subscription for each of pubs, a
+    publisher for each inbox; then spin `settle` s more.
+
+    This side's view is not the node's: the node's writers may match this side's readers a
+    little later, and a volatile writer does not send what it wrote before the match. A test
+    whose first answer is part of what it asserts waits `settle`; one that can ask again sends
+    its first message until answered (test_reliability.first_exchange).
+    """
+    p.spin_until(lambda: all(x.get_subscription_count() > 0 for x in pubs) and all(i.sub.get_publisher_count() > 0 for i in inboxes),
+                 CONNECT_TIMEOUT, "the node to connect")
+    p.spin_for(settle)
 
 
 @contextlib.contextmanager

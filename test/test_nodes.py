@@ -16,7 +16,7 @@ from hybrid_force_control.config import load_scenario
 from hybrid_force_control.force import ForceController
 from hybrid_force_control.position import PositionController
 from hybrid_force_control.timebase import ns_to_s
-from rosutil import CONFIG, probe, processes, start
+from rosutil import CONFIG, Inbox, probe, processes, start, wait_matched
 from sim_node.simulator import Simulator
 
 PAPER = CONFIG / "paper_rbfln_hji.yaml"
@@ -24,26 +24,6 @@ NAMES = ("joint1", "joint2")
 DT_NS = 1_000_000
 TIMEOUT = 20.0  # s, for discovery and answers on a loaded machine
 QUIET = 0.5  # s, how long silence must last to count as "no answer"
-
-
-class Inbox:
-    """Messages received on one topic, by stamp."""
-
-    def __init__(self, node, msg_type, topic):
-        self.msgs: list = []
-        self.sub = node.create_subscription(msg_type, topic, self.msgs.append, m.QOS)
-
-    def stamps(self) -> list[int]:
-        return [m.stamp_ns(x) for x in self.msgs]
-
-
-def wait_matched(p, pubs, subs) -> None:
-    """Wait until this side sees the node on every topic, then QUIET more: the node's writers may
-    match this side's readers a little later, and a volatile writer does not send what it wrote
-    before the match (test_reliability.first_exchange resends instead; here the first messages
-    are part of what the tests assert)."""
-    p.spin_until(lambda: all(x.get_subscription_count() > 0 for x in pubs) and all(s.sub.get_publisher_count() > 0 for s in subs), TIMEOUT, "the node to connect")
-    p.spin_for(QUIET)
 
 
 def state_msg(k: int, q, dq) -> JointState:
@@ -63,7 +43,7 @@ def test_force_controller_pairs_state_and_wrench_by_exact_stamp():
         wr = p.node.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS)
         tau = Inbox(p.node, JointState, m.TOPIC_TAU_F)
         state = Inbox(p.node, JointState, m.TOPIC_FORCE_STATE)
-        wait_matched(p, [js, wr], [tau, state])
+        wait_matched(p, [js, wr], [tau, state], settle=QUIET)
         f = np.array([4.2, 0.0])
         js.publish(state_msg(0, Q, DQ))
         p.spin_for(QUIET)
@@ -104,7 +84,7 @@ def test_position_controller_answers_each_state_with_its_stamp():
     with processes(start("position_controller", PAPER)), probe() as p:
         js = p.node.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS)
         tau = Inbox(p.node, JointState, m.TOPIC_TAU_P)
-        wait_matched(p, [js], [tau])
+        wait_matched(p, [js], [tau], settle=QUIET)
         for k in (0, 1, 5):
             js.publish(state_msg(k, Q, DQ))
         p.spin_until(lambda: len(tau.msgs) == 3, TIMEOUT, "three torques")
@@ -119,7 +99,7 @@ def test_torque_mixer_sums_torques_of_the_same_stamp_only():
         tp = p.node.create_publisher(JointState, m.TOPIC_TAU_P, m.QOS)
         tf = p.node.create_publisher(JointState, m.TOPIC_TAU_F, m.QOS)
         cmd = Inbox(p.node, JointState, m.TOPIC_COMMAND)
-        wait_matched(p, [tp, tf], [cmd])
+        wait_matched(p, [tp, tf], [cmd], settle=QUIET)
         tp.publish(m.torque(0, NAMES, np.array([1.5, -2.0])))
         tf.publish(m.torque(DT_NS, NAMES, np.array([10.0, 20.0])))
         p.spin_for(QUIET)

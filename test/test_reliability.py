@@ -40,7 +40,7 @@ from hybrid_force_control.config import load_scenario
 from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
 from hybrid_force_control.position import PositionController
 from hybrid_force_control.timebase import ns_to_s
-from rosutil import CONFIG, probe, processes, start
+from rosutil import CONFIG, Inbox, probe, processes, start, wait_matched
 from sim_node.simulator import Simulator
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, via rosidl_parser
@@ -66,17 +66,6 @@ MIXER_PARAMS = ("partner_timeout:=60.0",)
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-class Inbox:
-    """Messages received on one topic, in arrival order."""
-
-    def __init__(self, node, msg_type, topic: str) -> None:
-        self.msgs: list = []
-        self.sub = node.create_subscription(msg_type, topic, self.msgs.append, m.QOS)
-
-    def stamps(self, start: int = 0) -> list[int]:
-        return [m.stamp_ns(x) for x in self.msgs[start:]]
 
 
 class DiagnosticsInbox:
@@ -146,12 +135,11 @@ def first_exchange(p, inbox: Inbox, send: Callable[[], None], stamp: int, what: 
     """The answer, stamped `stamp`, to the first valid message: send() publishes it again every
     ANSWER_RETRY_S until the answer comes.
 
-    wait_matched sees the node's publisher from this side only. The node's writer may match this
-    side's reader a little later, and a volatile writer does not send what it wrote before the
-    match, so the node's first answer can be lost (as a service's first response can, see
-    rosutil.Probe.call). A node answers a repeated stamp with the answer it sent, so the same
-    message is sent again. Copies of the answer still on the way are waited out, so that the next
-    exchange counts from a quiet inbox.
+    wait_matched sees the node's publisher from this side only, so the node's first answer can be
+    lost (see rosutil.wait_matched; a service's first response likewise, rosutil.Probe.call). A
+    node answers a repeated stamp with the answer it sent, so the same message is sent again.
+    Copies of the answer still on the way are waited out, so that the next exchange counts from
+    a quiet inbox.
     """
     start_len = len(inbox.msgs)
     deadline = time.monotonic() + TIMEOUT
@@ -168,14 +156,6 @@ def first_exchange(p, inbox: Inbox, send: Callable[[], None], stamp: int, what: 
         p.spin_for(SETTLE_S)
     assert set(inbox.stamps(start_len)) == {stamp}, what
     return inbox.msgs[start_len]
-
-
-def wait_matched(p, pubs, inboxes) -> None:
-    p.spin_until(
-        lambda: all(x.get_subscription_count() > 0 for x in pubs) and all(i.sub.get_publisher_count() > 0 for i in inboxes),
-        TIMEOUT,
-        "the node to connect",
-    )
 
 
 def joint_state(t_ns: int, names=NAMES, q=Q, dq=DQ, effort=EFFORT) -> JointState:
@@ -265,7 +245,7 @@ def test_controllers_answer_a_joint_state_without_effort(node, answer):
                 wr.publish(wrench(t_ns))
 
         first_exchange(p, tau, lambda: send(T0_NS), T0_NS, "a state with effort")
-        answered = exchange(p, tau, lambda: send(T0_NS + DT_NS, effort=()), [T0_NS + DT_NS], "a state without effort")  # rejected: no answer
+        answered = exchange(p, tau, lambda: send(T0_NS + DT_NS, effort=()), [T0_NS + DT_NS], "a state without effort")
         assert np.isfinite(m.effort(answered[0])).all()
 
 

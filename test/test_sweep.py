@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from hybrid_force_control import sweep
-from hybrid_force_control.graph import stop_processes
 from hybrid_force_control.config import load_scenario
+from hybrid_force_control.graph import stop_processes
 
 ROOT = Path(__file__).resolve().parents[1]
 HFC = str(Path(sys.executable).parent / "hfc")
