@@ -69,8 +69,9 @@ def cdr_stamp_ns(data: bytes) -> int:
 # --- The step's messages as CDR bytes ------------------------------------------------------------
 # The nodes publish the messages of every step as serialized bytes built here, and read the ones
 # they take from the raw bytes (subscriptions with raw=True), instead of through rclpy's message
-# classes (benchmarks/suite.py measures both ways, README "Performance"). The layout is XCDR1 (the ROS 2 default): a 4-byte encapsulation
-# header, then the fields, each aligned to its size counted from the end of that header.
+# classes (benchmarks/suite.py measures both ways, README "Performance"). The layout is XCDR1
+# (the ROS 2 default): a 4-byte encapsulation header, then the fields, each aligned to its size
+# counted from the end of that header.
 # test_messages checks both directions against rclpy's own serialization.
 CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
 _STAMP = struct.Struct("<iI")
