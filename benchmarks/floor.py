@@ -11,19 +11,20 @@ optional recorder subscribes to all eight topics and drops what it takes; the si
 holds the stack's unspun watchdog subscriptions to both torques. Nothing is computed:
 what is left is rclpy, serialisation and DDS, the floor that the stack's own rate is divided by.
 
-    floor.py run [--steps N] [--composed] [--executor single|events] [--recorder] [--with-sim mixer]   # prints JSON
+    floor.py run [--steps N] [--composed] [--executor single|events] [--recorder] [--with-sim mixer] [--bag PATH]   # prints JSON
 
 The nodes spin the executor the stack's nodes use (events: the EventsExecutor, always with a
 finite timeout); the recorder a SingleThreadedExecutor that takes its messages in batches, like
 the stack's recorder. --with-sim mixer runs the mixer in the sim's process, the floor of `hfc run
---group sim_node,torque_mixer`.
+--group sim_node,torque_mixer`. --bag PATH records the floor with the stack's own mcap_recorder in
+place of the recorder that drops, for the publish times of its messages (benchmarks/suite.py, the
+step by segment).
     floor.py role NAME [--steps N]                                                  # one process
 """
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -189,23 +190,28 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool) -> float |
         rclpy.try_shutdown(context=context)
 
 
-def run(steps: int, composed: bool, executor: str, recorder: bool, with_sim: tuple[str, ...] = ()) -> float:
-    """Steps per second of the floor graph: one process per node (those in with_sim in the sim's), or all in this one."""
-    from hybrid_force_control.graph import stop_processes
+def run(steps: int, composed: bool, executor: str, recorder: bool, with_sim: tuple[str, ...] = (), bag: str | None = None) -> float:
+    """Steps per second of the floor graph: one process per node (those in with_sim in the sim's),
+    or all in this one; with bag, recorded there by the stack's mcap_recorder."""
+    from hybrid_force_control.graph import executable, ros_environment, stop_processes
 
+    recorder = recorder or bag is not None
     roles = [r for r in ROLES if recorder or r != "recorder"]
     if composed:
         return spin(roles, executor, steps, recorder)
-    env = dict(os.environ)
+    env = ros_environment()
     # The stack's recorder spins a SingleThreadedExecutor whatever the nodes use; so does the floor's.
     procs = [subprocess.Popen([sys.executable, __file__, "role", r, "--executor", "single" if r == "recorder" else executor], env=env)
-             for r in roles if r != "sim" and r not in with_sim]
+             for r in roles if r != "sim" and r not in with_sim and not (bag and r == "recorder")]
+    if bag:
+        procs.insert(0, subprocess.Popen([str(executable("mcap_recorder", env)), "--ros-args", "-p", f"bag_path:={bag}", "-p", "use_sim_time:=true"],
+                                         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     try:
         out = subprocess.run([sys.executable, __file__, "role", "sim", *with_sim, "--steps", str(steps), "--executor", executor,
                               *(["--recorder"] if recorder else [])], env=env, capture_output=True, text=True, timeout=600, check=True)
         return float(out.stdout.strip().splitlines()[-1])
     finally:
-        stop_processes(procs, signal.SIGTERM, timeout=5)
+        stop_processes(procs, signal.SIGTERM, timeout=5)  # the recorder finalizes its bag on SIGTERM too
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -217,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--executor", choices=("single", "events"), default="single")
     r.add_argument("--recorder", action="store_true")
     r.add_argument("--with-sim", action="append", default=[], choices=[x for x in ROLES if x not in ("sim", "recorder")], help="a role that runs in the sim's process")
+    r.add_argument("--bag", help="record with the stack's mcap_recorder into this bag (implies --recorder)")
     one = sub.add_parser("role")
     one.add_argument("role", nargs="+", choices=ROLES)
     one.add_argument("--steps", type=int, default=3000)
@@ -224,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     one.add_argument("--recorder", action="store_true")
     args = parser.parse_args(argv)
     if args.cmd == "run":
-        print(json.dumps({"steps_per_s": run(args.steps, args.composed, args.executor, args.recorder, tuple(args.with_sim))}))
+        print(json.dumps({"steps_per_s": run(args.steps, args.composed, args.executor, args.recorder, tuple(args.with_sim), args.bag)}))
         return 0
     try:
         rate = spin(args.role, args.executor, args.steps, args.recorder)

@@ -12,7 +12,9 @@ so each figure comes with the floor or reference measured beside it.
 3. lockstep over DDS, one process per node, with the recorder: steps/s, and the zero-compute
    floor (benchmarks/floor.py, same topology and message types) measured right after it; then
    the same with sim_node and torque_mixer in one process (`--group`), against that floor.
-   The CPU time each process takes per step at the steady state (/proc), the stack's and the floor's.
+   The CPU time each process takes per step at the steady state (/proc), the stack's and the
+   floor's, and the cores they keep busy; the step by segment, from the publish times in the
+   bag; the Python and publish CPU in each node's callbacks (benchmarks/callbacks.py).
 4. composed (`hfc run --composed`): the same in one process, and the floor in one process;
    without a bag, /clock every clock_period against /clock every step.
 5. real time at 1 kHz: cycle jitter, command age and deadline misses, as the sim reports them;
@@ -43,7 +45,8 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import check_groups
 
-from flood import cpu_s  # benchmarks/flood.py: this script's directory is on the path
+import callbacks  # benchmarks/callbacks.py and flood.py: this script's directory is on the path
+from flood import cpu_s
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
@@ -205,6 +208,44 @@ def watch(argv: list[str], name_of, pacer: str) -> tuple[str, dict[str, int], di
     return stdout, peak, rate
 
 
+# A lockstep step as the publications that make it, in the order they happen: (label, the topic
+# whose publication starts the segment, the one that ends it). "torque" is the later of the two
+# torques, the one the mixer waits for; "next" is the next step's /joint_states. The segments add
+# up to the step.
+HOPS = (
+    ("sim publishes /joint_states, then the wrench", m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH),
+    ("the later torque", m.TOPIC_WRENCH, "torque"),
+    ("torque_mixer answers", "torque", m.TOPIC_COMMAND),
+    ("sim steps and publishes the next state", m.TOPIC_COMMAND, "next"),
+)
+BRANCHES = (("force_controller", m.TOPIC_WRENCH, m.TOPIC_TAU_F), ("position_controller", m.TOPIC_JOINT_STATES, m.TOPIC_TAU_P))
+
+
+def hops(bag: Path) -> dict:
+    """Median µs of each segment of HOPS, of each controller's answer (BRANCHES) and of the whole
+    step, from the publish times in the bag (each publisher's source timestamp: one clock on one
+    machine); the steps from 20 % to 90 % of the run."""
+    from hybrid_force_control.bag import BagReader
+
+    sent: dict[str, dict[int, int]] = {}
+    with BagReader(bag) as reader:
+        for rec in reader.messages([m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH, m.TOPIC_TAU_P, m.TOPIC_TAU_F, m.TOPIC_COMMAND]):
+            sent.setdefault(rec.topic, {})[m.cdr_stamp_ns(rec.data)] = rec.publish_time_ns
+    stamps = sorted(sent[m.TOPIC_JOINT_STATES])
+    dt_ns = stamps[1] - stamps[0]
+    spans: dict[str, list[int]] = {label: [] for label, _, _ in HOPS + BRANCHES + (("step", m.TOPIC_JOINT_STATES, "next"),)}
+    for k in stamps[int(0.2 * len(stamps)):int(0.9 * len(stamps))]:
+        try:
+            at = {topic: sent[topic][k] for topic in sent}
+            at["next"] = sent[m.TOPIC_JOINT_STATES][k + dt_ns]
+        except KeyError:  # a message the recorder did not get
+            continue
+        at["torque"] = max(at[m.TOPIC_TAU_P], at[m.TOPIC_TAU_F])
+        for label, start, end in HOPS + BRANCHES + (("step", m.TOPIC_JOINT_STATES, "next"),):
+            spans[label].append(at[end] - at[start])
+    return {label: statistics.median(v) / 1e3 for label, v in spans.items()}
+
+
 def graph(tmp: Path, duration: float, grouped: bool = False) -> dict:
     bag = tmp / ("grouped" if grouped else "graph")
     group = ["--group", GROUP] if grouped else []
@@ -216,6 +257,12 @@ def graph(tmp: Path, duration: float, grouped: bool = False) -> dict:
     if not grouped:  # CPU per step of each process, the stack's against the floor's
         out["cpu_us_per_step"] = {n: 1e6 * v / rate for n, v in cpu.items()}
         out["floor_cpu_us_per_step"] = {n: 1e6 * v / floor["steps_per_s"] for n, v in floor["cpu"].items()}
+        out["cores_busy"], out["floor_cores_busy"] = sum(cpu.values()), sum(floor["cpu"].values())
+        out["hops"] = hops(bag)
+        # The floor's step by the same measure: recorded by the stack's recorder, which the floor's rate above does without.
+        floor_bag = tmp / "floor"
+        floor_rate(executor="events", steps=5000, bag=floor_bag)
+        out["floor_hops"] = hops(floor_bag)
     return out
 
 
@@ -232,10 +279,11 @@ def composed(tmp: Path, duration: float) -> dict:
     return {"steps_per_s": rate, "floor_steps_per_s": floor, "ratio": rate / floor, "no_bag_steps_per_s": no_bag}
 
 
-def floor_rate(executor: str, composed: bool = False, with_sim: list[str] = (), steps: int = 3000) -> dict:
-    """{steps_per_s, cpu}: the floor graph's rate, and (across processes) each role's CPU s per wall s."""
+def floor_rate(executor: str, composed: bool = False, with_sim: list[str] = (), steps: int = 3000, bag: Path | None = None) -> dict:
+    """{steps_per_s, cpu}: the floor graph's rate, and (across processes) each role's CPU s per wall s;
+    with bag, recorded there by the stack's recorder (floor.py --bag)."""
     args = [sys.executable, str(ROOT / "benchmarks" / "floor.py"), "run", "--steps", str(steps), "--recorder", "--executor", executor]
-    args += [a for role in with_sim for a in ("--with-sim", role)] + (["--composed"] if composed else [])
+    args += [a for role in with_sim for a in ("--with-sim", role)] + (["--composed"] if composed else []) + (["--bag", str(bag)] if bag else [])
     stdout, _, cpu = watch(args, floor_role, "sim")
     return {"steps_per_s": json.loads(stdout.strip().splitlines()[-1])["steps_per_s"], "cpu": cpu}
 
@@ -362,6 +410,22 @@ def table(r: dict) -> str:
     lines.append(f"| CPU per lockstep step, 5 processes + recorder, steady state | {sum(cpu.values()):.0f} µs: "
                  + largest_first(cpu, ".0f") + f" | floor {sum(floor_cpu.values()):.0f} µs: " + largest_first(floor_cpu, ".0f")
                  + f" | {sum(cpu.values()) / sum(floor_cpu.values()):.2f} | |")
+    lines.append(f"| cores busy in that lockstep run (CPU s per wall s, all processes) | {g['cores_busy']:.2f} of {os.cpu_count()} | "
+                 f"floor {g['floor_cores_busy']:.2f} of {os.cpu_count()} | {g['cores_busy'] / os.cpu_count():.2f} | |")
+    h = g["hops"]
+    lines.append("| lockstep step, 5 processes, by segment (median, publish to publish) | "
+                 + ", ".join(f"{label} {h[label]:.0f}" for label, _, _ in HOPS) + " µs; "
+                 + ", ".join(f"{label} answers in {h[label]:.0f}" for label, _, _ in BRANCHES)
+                 + f" µs | the step, {h['step']:.0f} µs | {sum(h[label] for label, _, _ in HOPS) / h['step']:.2f} | |")
+    fh = g["floor_hops"]
+    lines.append("| the floor's step by the same segments, recorded by the stack's recorder | " + ", ".join(f"{fh[label]:.0f}" for label, _, _ in HOPS)
+                 + f" µs; the step {fh['step']:.0f} µs | the stack's step, {h['step']:.0f} µs | {fh['step'] / h['step']:.2f} | |")
+    cb = r["callbacks"]
+    live = cb["nodes"]["position_controller"]["python_us"]
+    lines.append("| a lockstep step's Python / publish CPU in each node's callbacks (thread time, live graph) | "
+                 + ", ".join(f"{n} {v['python_us']:.0f} / {v['publish_us']:.0f}" for n, v in sorted(cb["nodes"].items(), key=lambda kv: -kv[1]["python_us"]))
+                 + f" µs | position_controller's callback in a warm loop, without DDS: {cb['warm_position_callback_us']:.1f} µs | "
+                 f"{live / cb['warm_position_callback_us']:.1f} | |")
     c = r["composed"]
     lines.append(f"| composed, one process + recorder | {c['steps_per_s']:.0f} steps/s | floor {c['floor_steps_per_s']:.0f} steps/s | "
                  f"{c['ratio']:.2f} | ≥ 3000 steps/s |")
@@ -412,6 +476,7 @@ def main(argv: list[str] | None = None) -> int:
             ("batched", lambda: batched(200 if args.quick else 1000)),
             ("graph", lambda: graph(tmp, duration)),
             ("graph_grouped", lambda: graph(tmp, duration, grouped=True)),
+            ("callbacks", lambda: callbacks.measure(PAPER, min(duration, 8.0))),
             ("composed", lambda: composed(tmp, duration)),
             ("realtime_composed", lambda: realtime(tmp, min(duration, 5.0), True)),
             ("realtime_graph", lambda: realtime(tmp, min(duration, 5.0), False)),
