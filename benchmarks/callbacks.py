@@ -7,7 +7,8 @@ AMENT_PREFIX_PATH (hybrid_force_control.graph.executable). This script builds a 
 a temporary directory whose executables run the real nodes with every callback that
 messages.subscribe hands to rclpy, and every Publisher.publish, timed by the thread's CPU clock,
 and puts it in front of the real prefix; the recorder is the real one. Each node writes its sums
-when it exits. Python is a callback's CPU time less the publishes inside it.
+when it exits. Python is a callback's CPU time less the publishes inside it; publish counts
+every publish, in a callback or not (the sim's first state, a state sent again).
 
 For comparison, the position controller's callback is also timed on its own in a loop, without
 DDS (a node whose publisher is replaced): the same Python, on warm caches.
@@ -32,7 +33,7 @@ import atexit, json, sys, time
 import rclpy.publisher
 from hybrid_force_control import messages as m
 
-clock, sums = time.thread_time, {{"callbacks": 0, "callback_s": 0.0, "publishes": 0, "publish_s": 0.0}}
+clock, sums = time.thread_time, {{"callbacks": 0, "python_s": 0.0, "publishes": 0, "publish_s": 0.0}}
 publish = rclpy.publisher.Publisher.publish
 
 
@@ -48,9 +49,9 @@ subscribe = m.subscribe
 
 def timed_subscribe(node, kind, topic, callback):
     def timed(msg):
-        t0 = clock()
+        t0, published = clock(), sums["publish_s"]
         callback(msg)
-        sums["callback_s"] += clock() - t0
+        sums["python_s"] += clock() - t0 - (sums["publish_s"] - published)  # less the publishes inside
         sums["callbacks"] += 1
     return subscribe(node, kind, topic, timed)
 
@@ -118,7 +119,7 @@ def measure(config: Path, duration: float) -> dict:
         nodes = {}
         for name in NODES:
             s = json.loads((prefix / f"{name}.json").read_text())
-            nodes[name] = {"callbacks_per_step": s["callbacks"] / steps, "python_us": 1e6 * (s["callback_s"] - s["publish_s"]) / steps,
+            nodes[name] = {"callbacks_per_step": s["callbacks"] / steps, "python_us": 1e6 * s["python_s"] / steps,
                            "publish_us": 1e6 * s["publish_s"] / steps, "publishes_per_step": s["publishes"] / steps}
     return {"steps": steps, "nodes": nodes, "warm_position_callback_us": warm_position_callback_us()}
 

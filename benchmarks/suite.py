@@ -219,6 +219,7 @@ HOPS = (
     ("sim steps and publishes the next state", m.TOPIC_COMMAND, "next"),
 )
 BRANCHES = (("force_controller", m.TOPIC_WRENCH, m.TOPIC_TAU_F), ("position_controller", m.TOPIC_JOINT_STATES, m.TOPIC_TAU_P))
+SPANS = HOPS + BRANCHES + (("step", m.TOPIC_JOINT_STATES, "next"),)
 
 
 def hops(bag: Path) -> dict:
@@ -233,7 +234,7 @@ def hops(bag: Path) -> dict:
             sent.setdefault(rec.topic, {})[m.cdr_stamp_ns(rec.data)] = rec.publish_time_ns
     stamps = sorted(sent[m.TOPIC_JOINT_STATES])
     dt_ns = stamps[1] - stamps[0]
-    spans: dict[str, list[int]] = {label: [] for label, _, _ in HOPS + BRANCHES + (("step", m.TOPIC_JOINT_STATES, "next"),)}
+    spans: dict[str, list[int]] = {label: [] for label, _, _ in SPANS}
     for k in stamps[int(0.2 * len(stamps)):int(0.9 * len(stamps))]:
         try:
             at = {topic: sent[topic][k] for topic in sent}
@@ -241,7 +242,7 @@ def hops(bag: Path) -> dict:
         except KeyError:  # a message the recorder did not get
             continue
         at["torque"] = max(at[m.TOPIC_TAU_P], at[m.TOPIC_TAU_F])
-        for label, start, end in HOPS + BRANCHES + (("step", m.TOPIC_JOINT_STATES, "next"),):
+        for label, start, end in SPANS:
             spans[label].append(at[end] - at[start])
     return {label: statistics.median(v) / 1e3 for label, v in spans.items()}
 
@@ -410,8 +411,8 @@ def table(r: dict) -> str:
     lines.append(f"| CPU per lockstep step, 5 processes + recorder, steady state | {sum(cpu.values()):.0f} µs: "
                  + largest_first(cpu, ".0f") + f" | floor {sum(floor_cpu.values()):.0f} µs: " + largest_first(floor_cpu, ".0f")
                  + f" | {sum(cpu.values()) / sum(floor_cpu.values()):.2f} | |")
-    lines.append(f"| cores busy in that lockstep run (CPU s per wall s, all processes) | {g['cores_busy']:.2f} of {os.cpu_count()} | "
-                 f"floor {g['floor_cores_busy']:.2f} of {os.cpu_count()} | {g['cores_busy'] / os.cpu_count():.2f} | |")
+    lines.append(f"| cores busy in that lockstep run (CPU s per wall s, all processes) | {g['cores_busy']:.2f}; floor {g['floor_cores_busy']:.2f} | "
+                 f"{os.cpu_count()} cores | {g['cores_busy'] / os.cpu_count():.2f} | |")
     h = g["hops"]
     lines.append("| lockstep step, 5 processes, by segment (median, publish to publish) | "
                  + ", ".join(f"{label} {h[label]:.0f}" for label, _, _ in HOPS) + " µs; "
