@@ -644,7 +644,13 @@ def test_fuzzed_inputs_leave_the_controller_alive_and_are_counted(name):
         diag = DiagnosticsInbox(p.node)
         wait_matched(p, pubs, [out, diag])
         good = {m.TOPIC_JOINT_STATES: lambda t: joint_state(t), m.TOPIC_WRENCH: lambda t: wrench(t), m.TOPIC_TAU_P: lambda t: torque(t), m.TOPIC_TAU_F: lambda t: torque(t)}
-        sent = {"messages": 0}
+        # The node's first answer can be lost before its writer matches (first_exchange): one good
+        # message on every input, sent again until answered; the node takes the copies as repeats.
+        first = oracle.ping_stamp()
+        for i, (topic, *_rest) in enumerate(target.inputs):
+            assert oracle.offer(i, good[topic](first)) is None
+        first_exchange(p, out, lambda: [pub.publish(good[inp[0]](first)) for pub, inp in zip(pubs, target.inputs)], first, "the first good message")
+        sent = {"messages": len(pubs)}
 
         @FUZZ_SETTINGS
         @given(batch=st.lists(st.one_of(*[inp[2] for inp in target.inputs]), min_size=1, max_size=6))
