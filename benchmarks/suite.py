@@ -11,7 +11,8 @@ so each figure comes with the floor or reference measured beside it.
    step of the batches against one numpy call at the batch's width.
 3. lockstep over DDS, one process per node, with the recorder: steps/s, and the zero-compute
    floor (benchmarks/floor.py, same topology and message types) measured right after it; then
-   the same with sim_node and torque_mixer in one process (`--group`), against that floor.
+   the same with sim_node and torque_mixer in one process (`--group`), and with the position
+   controller in that process too, each against the floor with the same roles grouped.
    The CPU time each process takes per step at the steady state (/proc), the stack's and the
    floor's, and the cores they keep busy; the step by segment, from the publish times in the
    bag; the Python and publish CPU in each node's callbacks (benchmarks/callbacks.py).
@@ -56,7 +57,9 @@ BLOCK = re.compile(r"(<!-- benchmark: make bench -->\n)(.*?)(<!-- end benchmark 
 PAPER = ROOT / "config" / "paper_rbfln_hji.yaml"
 PD = ROOT / "config" / "paper_pd.yaml"
 NODES = ("sim_node", "position_controller", "force_controller", "torque_mixer", "mcap_recorder")
-GROUP = "sim_node,torque_mixer"
+# --group layouts measured beside the one of a process per node, each against the floor with the
+# same roles in the sim's process (floor.py --with-sim).
+GROUPS = {"sim_node,torque_mixer": ("mixer",), "sim_node,torque_mixer,position_controller": ("mixer", "position")}
 
 
 def topics_per_step() -> float:
@@ -247,15 +250,16 @@ def hops(bag: Path) -> dict:
     return {label: statistics.median(v) / 1e3 for label, v in spans.items()}
 
 
-def graph(tmp: Path, duration: float, grouped: bool = False) -> dict:
-    bag = tmp / ("grouped" if grouped else "graph")
-    group = ["--group", GROUP] if grouped else []
-    _, peak, cpu = watch([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json", *group], stack_node, "sim_node")
-    log = "+".join(check_groups([GROUP.split(",")])[0]) if grouped else "sim_node"
+def graph(tmp: Path, duration: float, group: str | None = None) -> dict:
+    """The lockstep graph with a process per node, or with the nodes of `group` (a GROUPS key) in one."""
+    bag = tmp / (group.replace(",", "+") if group else "graph")
+    grouping = ["--group", group] if group else []
+    _, peak, cpu = watch([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json", *grouping], stack_node, "sim_node")
+    log = "+".join(check_groups([group.split(",")])[0]) if group else "sim_node"
     rate = steps_per_s(bag.with_name(bag.name + ".logs") / f"{log}.log")
-    floor = floor_rate(executor="events", with_sim=["mixer"] if grouped else [], steps=3000 if grouped else 10000)
+    floor = floor_rate(executor="events", with_sim=list(GROUPS[group]) if group else [], steps=3000 if group else 10000)
     out = {"steps_per_s": rate, "floor_steps_per_s": floor["steps_per_s"], "ratio": rate / floor["steps_per_s"], "rss_kB": peak}
-    if not grouped:  # CPU per step of each process, the stack's against the floor's
+    if not group:  # CPU per step of each process, the stack's against the floor's
         out["cpu_us_per_step"] = {n: 1e6 * v / rate for n, v in cpu.items()}
         out["floor_cpu_us_per_step"] = {n: 1e6 * v / floor["steps_per_s"] for n, v in floor["cpu"].items()}
         out["cores_busy"], out["floor_cores_busy"] = sum(cpu.values()), sum(floor["cpu"].values())
@@ -403,8 +407,9 @@ def table(r: dict) -> str:
                  f"{b['wall_s'] / 10.0:.2f} of the goal | ≤ 10 s |")
     lines.append(f"| batched step, {b['lanes']} lanes per process (wall ÷ steps) | {b['step_us']:.0f} µs | one numpy multiply on {b['lanes']} floats | "
                  f"{b['step_in_numpy_ops']:.0f} | |")
-    g, gg = r["graph"], r["graph_grouped"]
-    for row, label in ((g, "5 processes"), (gg, f"4 processes (`--group {GROUP}`)")):
+    g = r["graph"]
+    layouts = [(g, "5 processes")] + [(r["graph_grouped"][group], f"{5 - len(roles)} processes (`--group {group}`)") for group, roles in GROUPS.items()]
+    for row, label in layouts:
         lines.append(f"| lockstep, {label} + recorder | {row['steps_per_s']:.0f} steps/s | floor {row['floor_steps_per_s']:.0f} steps/s | "
                      f"{row['ratio']:.2f} | ≥ 0.8; ≥ 1000 steps/s |")
     cpu, floor_cpu = g["cpu_us_per_step"], g["floor_cpu_us_per_step"]
@@ -449,7 +454,7 @@ def table(r: dict) -> str:
     lines.append(f"| 1 kHz sleep loop without ROS (the machine's real-time floor) | jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in sf['jitter_ms'])} ms "
                  f"| misses | {sf['miss_pct']:.2f} % | |")
     rec = r["recorder"]
-    need = max(g["steps_per_s"], gg["steps_per_s"]) * topics_per_step()
+    need = max(row["steps_per_s"] for row, _ in layouts) * topics_per_step()
     lines.append(f"| recorder, lossless into MCAP | {rec['lossless_msgs_per_s']:.0f} msg/s | graph's need {need:.0f} msg/s | "
                  f"{rec['lossless_msgs_per_s'] / need:.1f} | ≥ 10 |")
     if rec.get("cpu_us_per_msg"):
@@ -476,7 +481,7 @@ def main(argv: list[str] | None = None) -> int:
             ("messages", message_costs),
             ("batched", lambda: batched(200 if args.quick else 1000)),
             ("graph", lambda: graph(tmp, duration)),
-            ("graph_grouped", lambda: graph(tmp, duration, grouped=True)),
+            ("graph_grouped", lambda: {group: graph(tmp, duration, group) for group in GROUPS}),
             ("callbacks", lambda: callbacks.measure(PAPER, min(duration, 8.0))),
             ("composed", lambda: composed(tmp, duration)),
             ("realtime_composed", lambda: realtime(tmp, min(duration, 5.0), True)),

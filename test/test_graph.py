@@ -1,8 +1,8 @@
 """The whole graph as separate processes, the way a user runs it (`hfc run`), on an isolated domain.
 
 One lockstep run of each paper config is recorded (module fixture); the tests read the bags.
-The PD run has every node in its own process; the RBFLN-HJI run has sim_node and
-torque_mixer in one container process (`--group`), the rest in their own.
+The PD run has every node in its own process; the RBFLN-HJI run has sim_node, torque_mixer and
+position_controller in one container process (`--group`), the rest in their own.
 """
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ GRAPH_TOPICS = {
     m.TOPIC_COMMAND: "sensor_msgs/msg/JointState",
 }
 PAPER = {"pd": CONFIG / "paper_pd.yaml", "rbfln_hji": CONFIG / "paper_rbfln_hji.yaml"}
-GROUPS = {"pd": [], "rbfln_hji": ["--group", "sim_node,torque_mixer"]}
+GROUPS = {"pd": [], "rbfln_hji": ["--group", "sim_node,torque_mixer,position_controller"]}
 STEPS = 10_000
 CLOCK_EVERY = 10  # steps between two /clock messages (clock_period 10 ms at dt 1 ms)
 
@@ -144,10 +144,11 @@ def test_ros2_run_finds_every_executable():
 
 
 def test_grouped_run_has_one_process_and_one_log_for_the_group(recorded):
-    """--group sim_node,torque_mixer: one log file for the pair (the process's), named after both."""
+    """--group sim_node,torque_mixer,position_controller: one log file for the group (the process's), named after its nodes."""
     logs = recorded["rbfln_hji"]["bag"].with_name("rbfln_hji_graph.logs")
-    assert sorted(p.name for p in logs.glob("*.log")) == ["force_controller.log", "mcap_recorder.log", "position_controller.log", "torque_mixer+sim_node.log"]
-    log = (logs / "torque_mixer+sim_node.log").read_text()
+    group_log = "position_controller+torque_mixer+sim_node.log"
+    assert sorted(p.name for p in logs.glob("*.log")) == ["force_controller.log", "mcap_recorder.log", group_log]
+    log = (logs / group_log).read_text()
     assert "[sim_node]: run complete: 10000 steps" in log
 
 
