@@ -24,6 +24,7 @@ import tempfile
 import timeit
 from pathlib import Path
 
+from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import PACKAGE, executable, ros_environment
 
 NODES = ("sim_node", "position_controller", "force_controller", "torque_mixer")
@@ -115,19 +116,13 @@ def measure(config: Path, duration: float) -> dict:
         hfc = Path(sys.executable).parent / "hfc"
         subprocess.run([str(hfc), "run", str(config), "--duration", str(duration), "--bag", str(tmp / "bag"), "--json"],
                        env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        steps = round(duration / load_dt(config))
+        steps = round(duration / load_scenario(config).sim.dt)
         nodes = {}
         for name in NODES:
             s = json.loads((prefix / f"{name}.json").read_text())
             nodes[name] = {"callbacks_per_step": s["callbacks"] / steps, "python_us": 1e6 * s["python_s"] / steps,
                            "publish_us": 1e6 * s["publish_s"] / steps, "publishes_per_step": s["publishes"] / steps}
     return {"steps": steps, "nodes": nodes, "warm_position_callback_us": warm_position_callback_us()}
-
-
-def load_dt(config: Path) -> float:
-    from hybrid_force_control.config import load_scenario
-
-    return load_scenario(config).sim.dt
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -408,7 +408,8 @@ def table(r: dict) -> str:
     lines.append(f"| batched step, {b['lanes']} lanes per process (wall ÷ steps) | {b['step_us']:.0f} µs | one numpy multiply on {b['lanes']} floats | "
                  f"{b['step_in_numpy_ops']:.0f} | |")
     g = r["graph"]
-    layouts = [(g, "5 processes")] + [(r["graph_grouped"][group], f"{5 - len(roles)} processes (`--group {group}`)") for group, roles in GROUPS.items()]
+    layouts = [(g, f"{len(NODES)} processes")] + [(r["graph_grouped"][group], f"{len(NODES) - len(roles)} processes (`--group {group}`)")
+                                                  for group, roles in GROUPS.items()]
     for row, label in layouts:
         lines.append(f"| lockstep, {label} + recorder | {row['steps_per_s']:.0f} steps/s | floor {row['floor_steps_per_s']:.0f} steps/s | "
                      f"{row['ratio']:.2f} | ≥ 0.8; ≥ 1000 steps/s |")

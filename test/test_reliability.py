@@ -237,11 +237,12 @@ def test_controllers_answer_a_joint_state_without_effort(node, answer):
         js = p.node.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS)
         wr = p.node.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS)
         tau = Inbox(p.node, JointState, answer)
-        wait_matched(p, [js] if node == "position_controller" else [js, wr], [tau])
+        inputs = [js] if node == "position_controller" else [js, wr]  # the force loop needs the wrench too
+        wait_matched(p, inputs, [tau])
 
         def send(t_ns: int, **kwargs) -> None:
             js.publish(joint_state(t_ns, **kwargs))
-            if node == "force_controller":
+            if wr in inputs:
                 wr.publish(wrench(t_ns))
 
         first_exchange(p, tau, lambda: send(T0_NS), T0_NS, "a state with effort")
