@@ -250,6 +250,7 @@ RECOVER_NS = 2000 * DT_NS  # after the mixer pairs the new torques again
 # N: a fresh network restarted on a moving arm grows its 40 units at once and swings the force by
 # up to ~2 N; it is back within ~0.15-0.25 N of f_d after RECOVER_NS (from the paper's start: 0.16 s).
 RECOVERED_N = 0.3
+BACK = r"force_controller answers again after (\d+) step"  # the mixer's log line that ends a silence
 RECORDER_TAIL_NS = 100 * DT_NS  # the last states of a sim that exits may not reach the recorder
 WALL_X = 1.6  # m, the configs' wall
 MIN_ELBOW, MAX_REACH = 0.3, 1.77  # rad, m: the README's margins from the stretched arm (l1 + l2 = 1.8 m)
@@ -272,9 +273,9 @@ def test_force_controller_killed_and_restarted_mid_run(tmp_path):
             zeroed = f"force_controller is silent: its part is zero after {HOLD_STEPS} held step(s)"
             view.wait(lambda: any(zeroed in msg for _, msg in view.of("/torque_mixer", killed_at)), STEP_TIMEOUT, "the mixer to report the silent controller")
             view.wait_sim_time(t_kill + FAULT_NS, "the loop to run on without the force controller")
+            ended = len(re.findall(BACK, nodes.log("torque_mixer")))  # silences that ended before the kill (a slow start, say)
             nodes.start("force_controller")
-            back = "force_controller answers again"
-            view.wait(lambda: back in nodes.log("torque_mixer"), START_TIMEOUT, "the restarted force controller to answer")
+            view.wait(lambda: len(re.findall(BACK, nodes.log("torque_mixer"))) > ended, START_TIMEOUT, "the restarted force controller to answer")
             view.wait_sim_time(view.t_ns + RECOVER_NS, "the force to settle again")
             back_at = time.monotonic()
             view.wait(lambda: any(lvl != ERROR for lvl, _ in view.of("/torque_mixer", back_at)), 10.0, "a mixer report without the fault")
@@ -311,7 +312,7 @@ def test_force_controller_killed_and_restarted_mid_run(tmp_path):
     stamps = stamps[:-1]
     # Where the fault starts and ends: the first command that is tau_p alone follows HOLD_STEPS
     # held ones; the mixer's log counts the steps it covered until it paired the new torque (the
-    # longest silence it reports: a slow step at another time is a silence of its own).
+    # first silence that ended after the restart: a slow step at another time is a silence of its own).
     assert sc.mixer.torque_rate_limit == 0.0  # so that each command depends on its own stamp's torques only
     mixer = Mixer(sc.mixer)
 
@@ -320,7 +321,7 @@ def test_force_controller_killed_and_restarted_mid_run(tmp_path):
 
     zero0 = next(t for t in stamps if np.array_equal(m.effort(command[t]), mix(t, m.effort(tau_p[t]), np.zeros(2))))
     last_old = zero0 - (HOLD_STEPS + 1) * DT_NS  # the last step with the killed controller's torque
-    covered = max(int(n) for n in re.findall(r"force_controller answers again after (\d+) step", mixer_log))
+    covered = int(re.findall(BACK, mixer_log)[ended])
     first_paired = last_old + (covered + 1) * DT_NS
     assert covered > HOLD_STEPS, "the fault was too short to see the held torque zeroed"
     assert last_old >= KILL_AT_NS - DT_NS and first_paired - last_old > FAULT_NS // 2
