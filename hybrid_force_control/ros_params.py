@@ -12,7 +12,9 @@ from __future__ import annotations
 import array
 import dataclasses
 import functools
+import signal
 import sys
+import threading
 from typing import Any, Callable, Sequence
 
 import rclpy
@@ -24,6 +26,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.task import Future
 
@@ -139,6 +142,7 @@ def _all_names() -> frozenset[str]:
 
 SPIN_SLICE_S = 3600.0  # s; any finite timeout will do, see spin_until
 TAKE_WAITING_S = 0.1  # s between two looks for messages the executor was not woken for
+STOP_POLL_S = 0.05  # s between two looks for a stop signal
 
 
 def take_waiting(node: Node) -> dict[str, int]:
@@ -171,8 +175,9 @@ def take_waiting(node: Node) -> dict[str, int]:
     return taken
 
 
-def spin_until(nodes: Sequence[Node], done: Future) -> None:
-    """Spin nodes (of one context) on one EventsExecutor until done completes or rclpy shuts down.
+def spin_until(nodes: Sequence[Node], done: Future | None, stop: threading.Event) -> None:
+    """Spin nodes (of one context) on one EventsExecutor until done completes (if given), stop
+    is set, or rclpy shuts down.
 
     The EventsExecutor is the fastest executor here across processes: the lockstep floor of four
     processes measured about 2x that of the SingleThreadedExecutor (benchmarks/floor.py, README
@@ -180,15 +185,28 @@ def spin_until(nodes: Sequence[Node], done: Future) -> None:
     without a timeout, wait on an infinite deadline that returns at once: the loop then holds the
     event queue's lock and starves the DDS and timer threads, so nothing from another process
     ever arrives. Every call here therefore has a finite timeout.
+
+    stop is looked at by a timer, between callbacks: a signal handler that set a Future itself
+    could interrupt the Future's own lock.
     """
     context = nodes[0].context
     executor = EventsExecutor(context=context)
+    finished = Future()
+
+    def finish(*_: object) -> None:
+        if not finished.done():
+            finished.set_result(None)
+
+    if done is not None:
+        done.add_done_callback(finish)
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
     for node in nodes:
         executor.add_node(node)
-        node.create_timer(TAKE_WAITING_S, functools.partial(take_waiting, node), clock=Clock(clock_type=ClockType.STEADY_TIME))
+        node.create_timer(TAKE_WAITING_S, functools.partial(take_waiting, node), clock=steady)
+    nodes[0].create_timer(STOP_POLL_S, lambda: stop.is_set() and finish(), clock=steady)
     try:
-        while context.ok() and not done.done():
-            executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE_S)
+        while context.ok() and not finished.done():
+            executor.spin_until_future_complete(finished, timeout_sec=SPIN_SLICE_S)
     finally:
         executor.shutdown(timeout_sec=1.0)
 
@@ -202,10 +220,16 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Sequence[str] | Non
     """Init rclpy, build a node with each factory, spin them all on one executor, shut down cleanly.
 
     When a node has a `done` Future (the sim), the process spins until it completes and exits
-    with its result; otherwise until SIGINT. A configuration error is printed as one line and
-    gives exit status 2, not a traceback.
+    with its result; otherwise until SIGINT or SIGTERM, after which it exits with 0. A
+    configuration error is printed as one line and gives exit status 2, not a traceback.
+
+    rclpy's own signal handlers would shut the context down at once, under a callback that may be
+    publishing: the callback then fails ("publisher's context is invalid") with a FATAL log and a
+    traceback. These only ask the spin loop to stop; the nodes are destroyed between callbacks.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     nodes: list[Node] = []
     try:
         for factory in factories:
@@ -215,14 +239,16 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Sequence[str] | Non
                 print(f"{factory.__name__}: {exc}", file=sys.stderr)
                 return 2
         done = next((n.done for n in nodes if getattr(n, "done", None) is not None), None)  # a node that ends by itself
-        spin_until(nodes, Future() if done is None else done)
-        return int(done.result() or 0) if done is not None else 0
-    except (KeyboardInterrupt, ExternalShutdownException):
+        spin_until(nodes, done, stop)
+        return int(done.result() or 0) if done is not None and done.done() else 0
+    except ExternalShutdownException:
         pass
     finally:
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
 
 

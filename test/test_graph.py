@@ -175,11 +175,16 @@ def node_pids(bag: Path) -> list[int]:
 
 
 def test_sigint_stops_every_node_and_leaves_a_readable_bag(tmp_path):
-    """SIGINT to `hfc run` mid-run: all node processes exit, and the bag is finalized and readable."""
+    """SIGINT to `hfc run` mid-run: all node processes exit without a traceback, and the bag is finalized and readable."""
     bag = tmp_path / "interrupted"
-    status = interrupt_run([*HFC, "run", str(PAPER["pd"]), "--bag", str(bag), "--duration", str(SIGINT_RUN_S)], tmp_path / "interrupted.logs", 2.0)
+    logs = tmp_path / "interrupted.logs"
+    status = interrupt_run([*HFC, "run", str(PAPER["pd"]), "--bag", str(bag), "--duration", str(SIGINT_RUN_S)], logs, 2.0)
     assert status == 130
     assert node_pids(bag) == []
+    # The signal lands in the middle of callbacks that publish: none of them may fail on a context already shut down.
+    for log in logs.glob("*.log"):
+        text = log.read_text()
+        assert "Traceback" not in text and "[FATAL]" not in text and "context is invalid" not in text, f"{log.name}:\n{text}"
     states = [r for r in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]
     assert 0 < len(states) < round(SIGINT_RUN_S * 1000)
     assert [m.stamp_ns(decode(r)) for r in states] == [k * 1_000_000 for k in range(len(states))]
