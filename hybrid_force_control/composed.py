@@ -7,7 +7,8 @@ ROS arguments its process would get in the separate-process graph (graph.node_ar
 `--ros-args --params-file CONFIG -p NODE:KEY:=VALUE`, so rclpy loads the same parameter file,
 the same overrides win, and the node names and topics are the same. Messages still go through
 the middleware (rclpy has no intra-process path), but no process boundary and one executor
-loop instead of five.
+loop instead of five. The executor spins every node but the recorder, whose messages a timer
+takes in batches (_take_in_batches).
 
 The sim ends the run (stop_at_end); the recorder then takes what is still queued and
 finalizes the bag, as it does on SIGINT when it is a process of its own. SIGINT or SIGTERM
@@ -77,37 +78,31 @@ def make_executor(name: str, context):
     raise ConfigError(f"unknown executor {name!r} (known: {', '.join(EXECUTORS)})")
 
 
-def _recorder_for(executor: str) -> type:
-    """The recorder node class that works under `executor`.
+def _take_in_batches(host, recorder) -> None:
+    """Drive the recorder from steady-clock timers of host, a node the executor spins, instead of
+    spinning the recorder itself.
 
-    rclpy 7.1.6's EventsExecutor fails (SystemError: null argument to internal routine, before
-    the callback runs) on any subscription whose callback takes the MessageInfo, which the
-    recorder's does, for the publisher's source timestamp. Under it the recorder's callbacks
-    take the message only; the bag's publish_time is then the receive time, as the bag writer
-    does for any message without a source timestamp. Everything else is the recorder's own.
+    Spun, the recorder got a callback of its own for every message, 8 per lockstep step. Its
+    messages now wait in their queues and are taken every BATCH_S in one go
+    (ros_params.take_waiting), as the recorder's own process takes them. A take also gives the
+    message its MessageInfo, which rclpy 7.1.6's EventsExecutor fails to hand to a callback
+    (SystemError: null argument to internal routine), so the bag has the publishers' source
+    timestamps here too. The recorder's discovery timer moves to host with it.
     """
+    from rclpy.clock import Clock, ClockType
+
+    from hybrid_force_control.mcap_recorder_node import BATCH_S
+
+    clock = Clock(clock_type=ClockType.STEADY_TIME)
+    host.create_timer(BATCH_S, lambda: take_waiting(recorder), clock=clock)
+    host.create_timer(recorder.discovery_period, recorder.discover, clock=clock)
+
+
+def _node_classes() -> dict[str, Callable]:
+    from hybrid_force_control.container import node_classes
     from hybrid_force_control.mcap_recorder_node import McapRecorder
 
-    if executor != "events":
-        return McapRecorder
-
-    from rclpy.subscription import Subscription
-
-    class MessageOnlyRecorder(McapRecorder):
-        def create_subscription(self, *args, **kwargs) -> Subscription:
-            sub = super().create_subscription(*args, **kwargs)
-            if sub._callback_type is Subscription.CallbackType.WithMessageInfo:  # rclpy's own check of the signature
-                takes_info = sub.callback
-                sub.callback = lambda data: takes_info(data, {})
-            return sub
-
-    return MessageOnlyRecorder
-
-
-def _node_classes(executor: str) -> dict[str, Callable]:
-    from hybrid_force_control.container import node_classes
-
-    return {"mcap_recorder": _recorder_for(executor), **node_classes()}
+    return {"mcap_recorder": McapRecorder, **node_classes()}
 
 
 def _logging_arguments(logs: Path | None) -> list[str]:
@@ -159,7 +154,7 @@ def run_composed(
     if bag is not None:
         args = {"mcap_recorder": node_arguments("mcap_recorder", config, [*overrides.get("mcap_recorder", []), f"bag_path:={bag}"]), **args}
     args["sim_node"] = node_arguments("sim_node", config, sim_overrides(overrides.get("sim_node", []), mode, extra_subscribers=int(bag is not None)))
-    classes = _node_classes(executor)
+    classes = _node_classes()
     result = ComposedRun(bag=bag, logs=logs, executor=executor)
 
     # Like the recorder's own main, a stop signal does not tear the nodes down at once: it ends
@@ -194,7 +189,10 @@ def run_composed(
         nodes[MONITOR] = monitor.node
         spinner = make_executor(executor, context)
         for node in nodes.values():
-            spinner.add_node(node)
+            if node is not recorder:
+                spinner.add_node(node)
+        if recorder is not None:
+            _take_in_batches(monitor.node, recorder)
         # The EventsExecutor returns only once the future is done, whatever the timeout, while
         # callbacks keep coming; the slices matter for the SingleThreadedExecutor.
         while not sim.done.done():
@@ -211,10 +209,7 @@ def run_composed(
             deadline = drain_from + DRAIN_LIMIT_S
             while time.monotonic() - max(recorder.last_message_at, drain_from) < DRAIN_QUIET_S and time.monotonic() < deadline:
                 spinner.spin_once(timeout_sec=0.02)
-            late = take_waiting(recorder)
-            if late:
-                counts = ", ".join(f"{topic}: {n}" for topic, n in late.items())
-                recorder.get_logger().warn(f"messages the executor was not woken for, taken directly: {counts}")
+            take_waiting(recorder)  # what came after the timer's last take
         spinner.shutdown()
         result.steps = sim.sim.k
         result.returncodes = {name: 0 for name in nodes if name != MONITOR}

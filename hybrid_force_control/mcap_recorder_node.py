@@ -65,6 +65,7 @@ class McapRecorder(Node):
         config: RecorderConfig = NodeParameters(self, "mcap_recorder", kwargs.get("cli_args")).get(RecorderConfig)
         bag_path, topics, period = config.bag_path, config.topics, config.discovery_period
         self.queue_depth = config.queue_depth
+        self.discovery_period = period  # s
         if not bag_path:
             raise ConfigError("parameter bag_path is required: --ros-args -p bag_path:=PATH")
         self.only_topics = frozenset(topics)

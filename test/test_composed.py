@@ -53,6 +53,9 @@ def test_composed_lockstep_bag_equals_offline_bag(tmp_path, offline, executor):
     assert json.loads(r.stdout) == offline["metrics"]
     # Like the graph's recorder: rosout, parameter events and diagnostics are in the bag too.
     assert set(GRAPH_TOPICS) | {"/rosout", "/parameter_events", "/diagnostics"} <= set(got)
+    # Like the graph's recorder, too: publish_time is the publisher's source timestamp, log_time the middleware's receive time.
+    records = list(BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES, m.TOPIC_COMMAND]))
+    assert all(0 < r.publish_time_ns < r.log_time_ns < r.publish_time_ns + 10**9 for r in records)
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
     assert {t: counts[t] for t in GRAPH_TOPICS} == {t: count_of(t, STEPS) for t in GRAPH_TOPICS}
