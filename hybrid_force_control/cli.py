@@ -19,7 +19,7 @@ from hybrid_force_control import bagtools, play, replay, report, sweep
 from hybrid_force_control.composed import DEFAULT_EXECUTOR, EXECUTORS, run_composed
 from hybrid_force_control.graph import check_groups, run_graph
 from hybrid_force_control.params import ConfigError
-from sim_node.simulator import PlantDiverged
+from sim_node.simulator import OutOfRange, PlantDiverged
 from hybrid_force_control.runbag import SCENARIO_FILE, signals_from_bag, write_run_bag
 
 
@@ -178,7 +178,7 @@ def cmd_stiffness(args: argparse.Namespace) -> int:
             except PlantDiverged as exc:
                 if i == 0:
                     cells += [f"{k_e:g}", f"{x_d:.3f}", "-", "-", f"{m_r:.2f}"]
-                cells += [f"{zeta:.2f}", f"diverged at {exc.t:.2f} s", "-", "-", "-"]
+                cells += [f"{zeta:.2f}", f"{'left the range' if isinstance(exc, OutOfRange) else 'diverged'} at {exc.t:.2f} s", "-", "-", "-"]
                 continue
             m = compute(signals(result, scenario))
             if i == 0:

@@ -154,6 +154,7 @@ def scenario_from_parameters(params: Mapping[str, Mapping[str, Any]]) -> Scenari
         force_arm=cfg("force_controller", ArmParams),
         ran=cfg("force_controller", RanParams),
         mixer=cfg("torque_mixer", MixerConfig),
+        sim_guard=cfg("sim_node", GuardParams),
     )
 
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from hybrid_force_control.arm import ArmParams, vec2
 from hybrid_force_control.force import ForceConfig, ForceController, ForceState
+from hybrid_force_control.guard import GuardParams
 from hybrid_force_control.metrics import Signals
 from hybrid_force_control.mixer import Mixer, MixerConfig
 from hybrid_force_control.position import PositionConfig, PositionController
@@ -34,6 +35,7 @@ class Scenario:
     force_arm: ArmParams  # the force controller's nominal model
     ran: RanParams
     mixer: MixerConfig
+    sim_guard: GuardParams = GuardParams()  # the sim's input limits: a state beyond them ends a run (Simulator.advance)
 
 
 @dataclass
@@ -73,7 +75,7 @@ class ClosedLoop:
 
     @classmethod
     def of(cls, scenario: Scenario) -> ClosedLoop:
-        return cls(Simulator(scenario.plant, scenario.sim), PositionController(scenario.position),
+        return cls(Simulator(scenario.plant, scenario.sim, limits=scenario.sim_guard), PositionController(scenario.position),
                    ForceController(scenario.force, scenario.force_arm, scenario.ran), Mixer(scenario.mixer))
 
     def step(self) -> tuple:

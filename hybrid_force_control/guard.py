@@ -24,7 +24,11 @@ REPEAT = "repeat"
 
 @dataclass(frozen=True)
 class GuardParams:
-    """Limits beyond which an input is absurd, and the fastest plausible input rate."""
+    """Limits beyond which an input is absurd, and the fastest plausible input rate.
+
+    The sim applies its joint limits to its own state as well: a step that would take the arm
+    beyond them ends the run (sim_node.simulator.Simulator.advance).
+    """
 
     max_joint_position: float = param(20.0, "largest plausible |q|, rad", 0.0, 1e6)
     max_joint_velocity: float = param(100.0, "largest plausible |dq|, rad/s", 0.0, 1e6)

@@ -63,7 +63,7 @@ class SimNode(Node):
         self.params = NodeParameters(self, "sim_node", kwargs.get("cli_args"))
         self.node_params: SimNodeParams = self.params.get(SimNodeParams)
         sim_params: SimParams = self.params.get(SimParams)
-        self.sim = Simulator(self.plant_from_params(), sim_params)
+        self.sim = Simulator(self.plant_from_params(), sim_params, limits=self.params.get(GuardParams))
         self.names = sim_params.joint_names
         self.done = Future()
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
@@ -172,6 +172,7 @@ class SimNode(Node):
             self.node_params = self.params.get(SimNodeParams)
             self.sim.sim = self.params.get(SimParams)  # only torque_limit can change: the rest is read-only
             self.sim.plant = self.plant_from_params()
+            self.sim.limits = self.params.get(GuardParams)
         try:
             self.sim.advance(tau)
         except PlantDiverged as exc:

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from hybrid_force_control.arm import elbow_sign, ik, inverse_kinematics
+from hybrid_force_control.guard import GuardParams
 from hybrid_force_control.lanes import SCALAR, Ops, clip
 from hybrid_force_control.params import ConfigError, param
 from hybrid_force_control.timebase import ns_to_s
@@ -24,6 +25,10 @@ class PlantDiverged(ValueError):
     def __init__(self, message: str, t: float) -> None:
         super().__init__(message)
         self.t = t  # s, start of the step that failed
+
+
+class OutOfRange(PlantDiverged):
+    """The plant's next state is beyond the controllers' input limits (Simulator.limits)."""
 
 
 @dataclass(frozen=True)
@@ -93,12 +98,16 @@ class Simulator:
 
     With ops = VECTOR and a plant whose numbers are arrays over `lanes` runs (hybrid_force_control.
     batch), one instance steps the whole batch; a lane that diverges turns NaN instead of raising.
+
+    limits (one run only; a batch lane runs on) are the controllers' input guards as the sim node
+    is configured with them: a step whose result they would reject as absurd ends the run (advance).
     """
 
-    def __init__(self, plant: Plant, sim: SimParams, ops: Ops = SCALAR, lanes: int | None = None) -> None:
+    def __init__(self, plant: Plant, sim: SimParams, ops: Ops = SCALAR, lanes: int | None = None, limits: GuardParams | None = None) -> None:
         self.ops = ops
         self.plant = plant
         self.sim = sim
+        self.limits = limits
         self.dt_ns = sim.dt_ns
         self.k = 0
         q1, q2 = inverse_kinematics(plant.arm, np.array([sim.start_x, sim.start_y]), sim.elbow).tolist() if lanes is None else \
@@ -129,7 +138,10 @@ class Simulator:
         """Integrate one period under tau = (tau1, tau2), N m, saturated at torque_limit and held constant.
 
         Raises PlantDiverged, leaving the state as it was, for a non-finite torque or a step
-        whose result is not finite (one run; a batch lets such lanes turn NaN).
+        whose result is not finite (one run; a batch lets such lanes turn NaN), and its subclass
+        OutOfRange for a step whose resulting state is beyond `limits` (|q|, |dq| or the applied
+        |tau|): the controllers would refuse that state and every one after it, and a lockstep
+        graph would go on only on its watchdog's safe torque, one lockstep_timeout per step.
         """
         ops = self.ops
         (u1, u2), (l1, l2) = tau, self.sim.torque_limit
@@ -142,6 +154,13 @@ class Simulator:
             q, dq = (math.nan, math.nan), (math.nan, math.nan)
         if ops is SCALAR and not all(map(math.isfinite, q + dq)):
             raise PlantDiverged(f"the plant diverged in the step from t = {ns_to_s(self.t_ns):.6f} s under tau = {list(tau)}", ns_to_s(self.t_ns))
+        g = self.limits
+        if g is not None:
+            lq, lv, lt = g.max_joint_position, g.max_joint_velocity, g.max_joint_torque
+            if abs(q[0]) > lq or abs(q[1]) > lq or abs(dq[0]) > lv or abs(dq[1]) > lv or abs(tau[0]) > lt or abs(tau[1]) > lt:
+                checks = (("|q|", q, "max_joint_position", "rad"), ("|dq|", dq, "max_joint_velocity", "rad/s"), ("|tau|", tau, "max_joint_torque", "N m"))
+                beyond = [f"{name} = {max(map(abs, v)):.6g} {unit} > {key} = {getattr(g, key):g}" for name, v, key, unit in checks if max(map(abs, v)) > getattr(g, key)]
+                raise OutOfRange(f"the arm left the controllers' input range in the step from t = {ns_to_s(self.t_ns):.6f} s: {', '.join(beyond)}", ns_to_s(self.t_ns))
         self.q, self.dq = q, dq
         self.tau = tau
         self.k += 1

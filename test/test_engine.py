@@ -91,6 +91,16 @@ def test_hfc_run_offline_json(tmp_path):
     assert m == {"controller": "pd", "learning_law": None, **compute(signals(run(sc), sc))}
 
 
+def test_hfc_run_offline_stops_where_the_state_leaves_the_guards_range():
+    """Past the sim's max_joint_velocity the offline run stops with one line naming the step and the
+    limit, exit status 1, as a diverged plant does (the paper runs peak at 10 rad/s in the start transient)."""
+    out = subprocess.run([sys.executable, "-m", "hybrid_force_control.cli", "run", str(CONFIG / "paper_rbfln_hji.yaml"), "--offline",
+                          "--set", "sim_node.max_joint_velocity=5.0"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1 and "Traceback" not in out.stderr and out.stdout == ""
+    line = out.stderr.strip()
+    assert line.startswith("hfc: the arm left the controllers' input range in the step from t = 0.00") and line.endswith("rad/s > max_joint_velocity = 5"), line
+
+
 def test_hfc_rejects_a_bad_config_in_one_line(tmp_path):
     """An unknown key gives exit status 2 and one line naming it, not a traceback."""
     bad = tmp_path / "bad.yaml"
@@ -100,7 +110,7 @@ def test_hfc_rejects_a_bad_config_in_one_line(tmp_path):
     assert "pd_gain" in out.stderr and "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 
-CORE = ["arm", "params", "position", "force", "rbfln", "engine", "metrics", "mixer", "timebase", "pairing", "analysis", "lanes", "batch"]
+CORE = ["arm", "params", "position", "force", "rbfln", "engine", "metrics", "mixer", "timebase", "pairing", "analysis", "lanes", "batch", "guard"]
 
 
 @pytest.mark.parametrize("module", [f"hybrid_force_control/{m}.py" for m in CORE] + ["sim_node/plant.py", "sim_node/simulator.py"])

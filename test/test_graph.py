@@ -18,6 +18,7 @@ import yaml
 from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagReader, decode
 from hybrid_force_control.config import load_scenario
+from hybrid_force_control.engine import run as run_offline
 from hybrid_force_control.graph import CONTAINER, NODES, PACKAGE, executable, ros_environment
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.runbag import signals_from_bag
@@ -188,6 +189,25 @@ def test_sigint_stops_every_node_and_leaves_a_readable_bag(tmp_path):
     states = [r for r in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]
     assert 0 < len(states) < round(SIGINT_RUN_S * 1000)
     assert [m.stamp_ns(decode(r)) for r in states] == [k * 1_000_000 for k in range(len(states))]
+
+
+def test_graph_run_stops_where_the_state_leaves_the_guards_range(tmp_path):
+    """A lockstep run whose arm goes beyond the sim's input limits stops at once, at the offline
+    engine's step, with the reason in the sim's log; the bag holds every state up to there, each
+    equal to the offline engine's."""
+    bag = tmp_path / "fast"
+    cap = ("--set", "sim_node.max_joint_velocity=5.0")
+    r = hfc("run", str(PAPER["rbfln_hji"]), "--bag", str(bag), *cap, timeout=120)
+    offline = subprocess.run([*HFC, "run", str(PAPER["rbfln_hji"]), "--offline", *cap], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "sim_node exited with status 1" in r.stderr, r.stderr
+    reason = offline.stderr.strip().removeprefix("hfc: ")
+    assert f"stopping the run: {reason}" in (tmp_path / "fast.logs" / "sim_node.log").read_text()
+    t_stop = float(reason.split("t = ")[1].split(" s")[0])
+    states = [decode(x) for x in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]
+    assert [m.stamp_ns(x) for x in states] == [k * 1_000_000 for k in range(round(t_stop * 1000) + 1)]
+    sc = load_scenario(PAPER["rbfln_hji"], {"sim_node": {"duration": t_stop + 0.001}})
+    ref = run_offline(sc)
+    assert [tuple(x.position) for x in states] == [tuple(q) for q in ref.q.tolist()]
 
 
 def test_realtime_mode_runs_on_the_wall_clock(tmp_path):

@@ -18,6 +18,7 @@ from hybrid_force_control.arm import (
 from hybrid_force_control.batch import stack
 from hybrid_force_control.config import scenario_from_parameters
 from hybrid_force_control.engine import run
+from hybrid_force_control.guard import GuardParams
 from hybrid_force_control.lanes import VECTOR
 from sim_node.plant import (
     ContactParams,
@@ -30,7 +31,7 @@ from sim_node.plant import (
     measure,
     step,
 )
-from sim_node.simulator import Measurement, PlantDiverged, SimNodeParams, SimParams, Simulator, safe_torque
+from sim_node.simulator import Measurement, OutOfRange, PlantDiverged, SimNodeParams, SimParams, Simulator, safe_torque
 
 WALL_X = 1.6  # m, the paper's constraint surface X = 1.6
 K_WALL = 100.0  # N/m
@@ -424,3 +425,29 @@ def test_simulator_reports_a_diverging_plant_as_plant_diverged(case):
     after = sim.measure()
     assert after.t_ns == before.t_ns and after.q == before.q and after.dq == before.dq
     assert all(math.isfinite(v) for v in after.q + after.dq)
+
+
+@pytest.mark.parametrize("key, value, quantity", [("max_joint_velocity", 5.0, "|dq|"), ("max_joint_position", 1.0, "|q|"), ("max_joint_torque", 100.0, "|tau|")])
+def test_simulator_ends_a_run_whose_state_leaves_the_guards_range(key, value, quantity):
+    """A step whose result the controllers' input guards would reject raises PlantDiverged, naming
+    the quantity and the parameter, and leaves time and state as they were; within range nothing changes."""
+    limits = GuardParams(**{key: value})
+    free, guarded = Simulator(Plant(), SimParams()), Simulator(Plant(), SimParams(), limits=limits)
+    tau = (300.0, -200.0)  # a hard push from rest: |dq| passes 5 rad/s in a few steps, |q| 1 rad later
+    for _ in range(2000):
+        before = guarded.measure()
+        try:
+            guarded.advance(tau)
+        except OutOfRange as exc:  # a PlantDiverged, as the sim node and hfc catch it
+            assert f"{quantity} = " in str(exc) and f"> {key} = {value:g}" in str(exc) and exc.t == before.t_ns / 1e9
+            break
+        free.advance(tau)
+        assert guarded.measure() == free.measure()  # bit for bit the unguarded plant until then
+    else:
+        pytest.fail("the state never left the range")
+    after = guarded.measure()
+    assert after.t_ns == before.t_ns and after.q == before.q and after.dq == before.dq
+    free.advance(tau)
+    q, dq, applied = free.q, free.dq, free.tau
+    values = {"max_joint_velocity": dq, "max_joint_position": q, "max_joint_torque": applied}[key]
+    assert max(map(abs, values)) > value  # the unguarded plant's next state is indeed beyond the limit
