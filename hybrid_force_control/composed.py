@@ -7,8 +7,8 @@ ROS arguments its process would get in the separate-process graph (graph.node_ar
 `--ros-args --params-file CONFIG -p NODE:KEY:=VALUE`, so rclpy loads the same parameter file,
 the same overrides win, and the node names and topics are the same. Messages still go through
 the middleware (rclpy has no intra-process path), but no process boundary and one executor
-loop instead of five. The executor spins every node but the recorder, whose messages a timer
-takes in batches (_take_in_batches).
+loop instead of five. In lockstep the executor spins every node but the recorder, whose
+messages a timer takes in batches (_take_in_batches).
 
 The sim ends the run (stop_at_end); the recorder then takes what is still queued and
 finalizes the bag, as it does on SIGINT when it is a process of its own. SIGINT or SIGTERM
@@ -79,15 +79,16 @@ def make_executor(name: str, context):
 
 
 def _take_in_batches(host, recorder) -> None:
-    """Drive the recorder from steady-clock timers of host, a node the executor spins, instead of
-    spinning the recorder itself.
+    """Lockstep: drive the recorder from steady-clock timers of host, a node the executor spins,
+    instead of spinning the recorder itself.
 
-    Spun, the recorder got a callback of its own for every message, 8 per lockstep step. Its
+    Spun, the recorder gets a callback of its own for every message, 8 per lockstep step. Its
     messages now wait in their queues and are taken every BATCH_S in one go
-    (ros_params.take_waiting), as the recorder's own process takes them. A take also gives the
-    message its MessageInfo, which rclpy 7.1.6's EventsExecutor fails to hand to a callback
-    (SystemError: null argument to internal routine), so the bag has the publishers' source
-    timestamps here too. The recorder's discovery timer moves to host with it.
+    (ros_params.take_waiting), as the recorder's own process takes them, with their MessageInfo,
+    so the bag has the publishers' source timestamps. The recorder's discovery timer moves to
+    host with it. Not in real time: a batch holds the sim's timer (with 10 ms batches, 273 of
+    5000 periods were late, against 28 per message; with 1 ms batches 35-776 against 24-185 in
+    6 alternating runs).
     """
     from rclpy.clock import Clock, ClockType
 
@@ -98,11 +99,38 @@ def _take_in_batches(host, recorder) -> None:
     host.create_timer(recorder.discovery_period, recorder.discover, clock=clock)
 
 
-def _node_classes() -> dict[str, Callable]:
-    from hybrid_force_control.container import node_classes
+def _recorder_for(executor: str, mode: str) -> type:
+    """The recorder node class for `executor` in `mode`.
+
+    In real time the executor spins the recorder. rclpy 7.1.6's EventsExecutor fails
+    (SystemError: null argument to internal routine, before the callback runs) on any
+    subscription whose callback takes the MessageInfo, which the recorder's does, for the
+    publisher's source timestamp. Under it the recorder's callbacks then take the message only;
+    the bag's publish_time is the receive time, as the bag writer does for any message without
+    a source timestamp. Everything else is the recorder's own.
+    """
     from hybrid_force_control.mcap_recorder_node import McapRecorder
 
-    return {"mcap_recorder": McapRecorder, **node_classes()}
+    if mode == "lockstep" or executor != "events":
+        return McapRecorder
+
+    from rclpy.subscription import Subscription
+
+    class MessageOnlyRecorder(McapRecorder):
+        def create_subscription(self, *args, **kwargs) -> Subscription:
+            sub = super().create_subscription(*args, **kwargs)
+            if sub._callback_type is Subscription.CallbackType.WithMessageInfo:  # rclpy's own check of the signature
+                takes_info = sub.callback
+                sub.callback = lambda data: takes_info(data, {})
+            return sub
+
+    return MessageOnlyRecorder
+
+
+def _node_classes(executor: str, mode: str) -> dict[str, Callable]:
+    from hybrid_force_control.container import node_classes
+
+    return {"mcap_recorder": _recorder_for(executor, mode), **node_classes()}
 
 
 def _logging_arguments(logs: Path | None) -> list[str]:
@@ -154,7 +182,7 @@ def run_composed(
     if bag is not None:
         args = {"mcap_recorder": node_arguments("mcap_recorder", config, [*overrides.get("mcap_recorder", []), f"bag_path:={bag}"]), **args}
     args["sim_node"] = node_arguments("sim_node", config, sim_overrides(overrides.get("sim_node", []), mode, extra_subscribers=int(bag is not None)))
-    classes = _node_classes()
+    classes = _node_classes(executor, mode)
     result = ComposedRun(bag=bag, logs=logs, executor=executor)
 
     # Like the recorder's own main, a stop signal does not tear the nodes down at once: it ends
@@ -188,10 +216,11 @@ def run_composed(
         monitor = _Monitor(rclpy.create_node(MONITOR, context=context), sim, progress)
         nodes[MONITOR] = monitor.node
         spinner = make_executor(executor, context)
+        batched = recorder is not None and mode == "lockstep"
         for node in nodes.values():
-            if node is not recorder:
+            if not (batched and node is recorder):
                 spinner.add_node(node)
-        if recorder is not None:
+        if batched:
             _take_in_batches(monitor.node, recorder)
         # The EventsExecutor returns only once the future is done, whatever the timeout, while
         # callbacks keep coming; the slices matter for the SingleThreadedExecutor.
