@@ -273,7 +273,7 @@ def test_force_controller_killed_and_restarted_mid_run(tmp_path):
             zeroed = f"force_controller is silent: its part is zero after {HOLD_STEPS} held step(s)"
             view.wait(lambda: any(zeroed in msg for _, msg in view.of("/torque_mixer", killed_at)), STEP_TIMEOUT, "the mixer to report the silent controller")
             view.wait_sim_time(t_kill + FAULT_NS, "the loop to run on without the force controller")
-            ended = len(re.findall(BACK, nodes.log("torque_mixer")))  # silences that ended before the kill (a slow start, say)
+            ended = len(re.findall(BACK, nodes.log("torque_mixer")))  # silences that ended before the restart (a slow start, say)
             nodes.start("force_controller")
             view.wait(lambda: len(re.findall(BACK, nodes.log("torque_mixer"))) > ended, START_TIMEOUT, "the restarted force controller to answer")
             view.wait_sim_time(view.t_ns + RECOVER_NS, "the force to settle again")

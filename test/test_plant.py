@@ -429,7 +429,7 @@ def test_simulator_reports_a_diverging_plant_as_plant_diverged(case):
 
 @pytest.mark.parametrize("key, value, quantity", [("max_joint_velocity", 5.0, "|dq|"), ("max_joint_position", 1.0, "|q|"), ("max_joint_torque", 100.0, "|tau|")])
 def test_simulator_ends_a_run_whose_state_leaves_the_guards_range(key, value, quantity):
-    """A step whose result the controllers' input guards would reject raises PlantDiverged, naming
+    """A step whose result the controllers' input guards would reject raises OutOfRange (a PlantDiverged), naming
     the quantity and the parameter, and leaves time and state as they were; within range nothing changes."""
     limits = GuardParams(**{key: value})
     free, guarded = Simulator(Plant(), SimParams()), Simulator(Plant(), SimParams(), limits=limits)
