@@ -3,6 +3,7 @@ node processes started from their installed executables, always stopped in the e
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import subprocess
 import time
@@ -143,7 +144,11 @@ def interrupt_run(argv: Sequence[str], logs: Path, after_s: float) -> int:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
     finally:
-        if proc.poll() is None:
+        if proc.poll() is None:  # its nodes run in sessions of their own: kill them too, or they go on in this domain
+            children = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
             proc.kill()
             proc.wait()
+            for pid in map(int, children):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
     return proc.returncode
