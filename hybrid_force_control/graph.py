@@ -207,8 +207,19 @@ def run_graph(
         rclpy.try_shutdown(context=context)
     result.wall_s = time.monotonic() - started
     if result.returncodes.get("sim_node") != 0:
-        raise ConfigError(f"sim_node exited with status {result.returncodes.get('sim_node')}; see {graph.log_of('sim_node')}")
+        log = graph.log_of("sim_node")
+        raise ConfigError(f"sim_node exited with status {result.returncodes.get('sim_node')}{last_error(log)}; see {log}")
     return result
+
+
+def last_error(log: Path) -> str:
+    """': <message>' of the sim's last ERROR line in log (the reason it stopped), or ''."""
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    errors = [line.split("[sim_node]: ", 1)[1] for line in lines if line.startswith("[ERROR]") and "[sim_node]: " in line]
+    return f": {errors[-1]}" if errors else ""
 
 
 def check_groups(groups: Sequence[Sequence[str]]) -> list[tuple[str, ...]]:

@@ -199,8 +199,8 @@ def test_graph_run_stops_where_the_state_leaves_the_guards_range(tmp_path):
     cap = ("--set", "sim_node.max_joint_velocity=5.0")
     r = hfc("run", str(PAPER["rbfln_hji"]), "--bag", str(bag), *cap, timeout=120)
     offline = subprocess.run([*HFC, "run", str(PAPER["rbfln_hji"]), "--offline", *cap], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "sim_node exited with status 1" in r.stderr, r.stderr
     reason = offline.stderr.strip().removeprefix("hfc: ")
+    assert r.returncode == 2 and f"sim_node exited with status 1: stopping the run: {reason}; see " in r.stderr, r.stderr
     assert f"stopping the run: {reason}" in (tmp_path / "fast.logs" / "sim_node.log").read_text()
     t_stop = float(reason.split("t = ")[1].split(" s")[0])
     states = [decode(x) for x in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]
