@@ -175,9 +175,9 @@ def take_waiting(node: Node) -> dict[str, int]:
     return taken
 
 
-def spin_until(nodes: Sequence[Node], done: Future | None, stop: threading.Event) -> None:
-    """Spin nodes (of one context) on one EventsExecutor until done completes (if given), stop
-    is set, or rclpy shuts down.
+def spin_until(nodes: Sequence[Node], done: Future, stop: threading.Event) -> None:
+    """Spin nodes (of one context) on one EventsExecutor until done completes or rclpy shuts down;
+    once stop is set, done completes with 0.
 
     The EventsExecutor is the fastest executor here across processes: the lockstep floor of four
     processes measured about 2x that of the SingleThreadedExecutor (benchmarks/floor.py, README
@@ -186,27 +186,19 @@ def spin_until(nodes: Sequence[Node], done: Future | None, stop: threading.Event
     event queue's lock and starves the DDS and timer threads, so nothing from another process
     ever arrives. Every call here therefore has a finite timeout.
 
-    stop is looked at by a timer, between callbacks: a signal handler that set a Future itself
+    stop is looked at by a timer, between callbacks: a signal handler that set the Future itself
     could interrupt the Future's own lock.
     """
     context = nodes[0].context
     executor = EventsExecutor(context=context)
-    finished = Future()
-
-    def finish(*_: object) -> None:
-        if not finished.done():
-            finished.set_result(None)
-
-    if done is not None:
-        done.add_done_callback(finish)
     steady = Clock(clock_type=ClockType.STEADY_TIME)
     for node in nodes:
         executor.add_node(node)
         node.create_timer(TAKE_WAITING_S, functools.partial(take_waiting, node), clock=steady)
-    nodes[0].create_timer(STOP_POLL_S, lambda: stop.is_set() and finish(), clock=steady)
+    nodes[0].create_timer(STOP_POLL_S, lambda: stop.is_set() and not done.done() and done.set_result(0), clock=steady)
     try:
-        while context.ok() and not finished.done():
-            executor.spin_until_future_complete(finished, timeout_sec=SPIN_SLICE_S)
+        while context.ok() and not done.done():
+            executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE_S)
     finally:
         executor.shutdown(timeout_sec=1.0)
 
@@ -238,9 +230,9 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Sequence[str] | Non
             except ConfigError as exc:
                 print(f"{factory.__name__}: {exc}", file=sys.stderr)
                 return 2
-        done = next((n.done for n in nodes if getattr(n, "done", None) is not None), None)  # a node that ends by itself
+        done = next((n.done for n in nodes if getattr(n, "done", None) is not None), None) or Future()  # a node that ends by itself
         spin_until(nodes, done, stop)
-        return int(done.result() or 0) if done is not None and done.done() else 0
+        return int(done.result() or 0)  # None if rclpy was shut down from outside
     except ExternalShutdownException:
         pass
     finally:
