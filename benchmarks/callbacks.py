@@ -25,9 +25,10 @@ import timeit
 from pathlib import Path
 
 from hybrid_force_control.config import load_scenario
+from hybrid_force_control.graph import NODES as GRAPH_NODES
 from hybrid_force_control.graph import PACKAGE, executable, ros_environment
 
-NODES = ("sim_node", "position_controller", "force_controller", "torque_mixer")
+NODES = tuple(n for n in GRAPH_NODES if n != "mcap_recorder")  # timed; the recorder is the real one
 
 WRAPPER = '''#!{python}
 import atexit, json, sys, time
