@@ -170,12 +170,14 @@ class BatchRbfln:
         r = self.ran
         delta = self.delta(t)
         add = enabled & (np.abs(error) > r.e_min) & (nearest > delta) & (self.added - self.pruned < r.max_units)
-        if not add.any():
-            return
         lanes = np.flatnonzero(add)
-        slots = np.argmin(self._active[:, lanes], axis=0)  # the lowest free slot
+        if not lanes.size:
+            return
+        # The arrays of the few lanes that add a unit are gathered, not the whole batch's: a grow
+        # happens in some lane on most steps of a sweep.
+        slots = self._active[:, lanes].argmin(axis=0)  # the lowest free slot
         at = slots * add.size + lanes  # flat index into the (units, lanes) arrays: one index for all of them
-        centre = np.stack(X, axis=-1)[lanes]
+        centre = np.stack([x[lanes] for x in X], axis=-1)
         self._centres.reshape(-1, N_INPUTS)[at] = centre
         sc = centre * self.scale
         self._m2sc.reshape(N_INPUTS, -1)[:, at] = -2.0 * sc.T
@@ -187,7 +189,7 @@ class BatchRbfln:
         self._W.ravel()[at] = error[lanes]
         self._active.ravel()[at] = True
         self._idle.ravel()[at] = 0
-        self.added += add
+        self.added[lanes] += 1
         self.used = max(self.used, int(slots.max()) + 1)
 
     def prune(self, phi, enabled) -> None:
@@ -202,20 +204,24 @@ class BatchRbfln:
         counting = contribution <= self.ran.prune_threshold * contribution.max(axis=0)  # with a peak of 0 every unit is idle
         counting &= active
         idle = self._idle[:u]
-        if np.all(enabled):
+        if enabled is True or np.all(enabled):
             idle += 1
             idle *= counting  # one more idle step, or 0 for a unit that contributed (and a free slot)
         else:
             np.copyto(idle, (idle + 1) * counting, where=np.asarray(enabled))  # lanes that are off keep their counts
-        if idle.max() >= self.ran.prune_window:  # one reduction; the mask only when a unit goes
-            drop = idle >= self.ran.prune_window
-            active[drop] = False
-            self._W[:u][drop] = 0.0
-            self._cc[:u][drop] = np.inf
-            idle[drop] = 0
-            self.pruned += drop.sum(axis=0)
-            still = np.flatnonzero(self._active.any(axis=1))
-            self.used = int(still[-1]) + 1 if still.size else 0
+        if idle.max() >= self.ran.prune_window:  # one reduction; the indices only when a unit goes
+            # Flat indices of the few units that go, as in grow(): a unit goes in some lane on
+            # most steps of a sweep, and a boolean mask would walk all (units, lanes) per array.
+            at = np.flatnonzero(idle >= self.ran.prune_window)
+            lanes = at % active.shape[1]
+            self._active.ravel()[at] = False
+            self._W.ravel()[at] = 0.0
+            self._cc.ravel()[at] = np.inf
+            self._idle.ravel()[at] = 0
+            np.add.at(self.pruned, lanes, 1)  # a lane may lose several units at once
+            if at[-1] >= (u - 1) * active.shape[1]:  # the top slot lost a unit: it may be free everywhere now
+                still = np.flatnonzero(self._active[:u].any(axis=1))
+                self.used = int(still[-1]) + 1 if still.size else 0
 
 
 @dataclass
