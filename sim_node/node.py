@@ -7,8 +7,10 @@ torque received on /joint_torque_command.
   whose command does not come within resend_period is published again; after
   lockstep_timeout the step runs under the safe torque, and the log names the silent node.
 - realtime: a wall-clock timer steps the plant every dt under the latest command (zero-order
-  hold), counting deadline misses and the age of the command applied. A command older than
-  command_timeout is replaced by the safe torque (the watchdog) until commands come back.
+  hold), counting deadline misses and the age of the newest command. A command is as old as
+  the state it answers (the sim's time less its stamp, not the time since it arrived): one
+  older than command_timeout is replaced by the safe torque (the watchdog) until fresher
+  commands come, so a burst of late answers after a stall is not applied as if it were new.
 No step runs before the graph is connected (every subscription matched). Commands that fail
 the input checks (hybrid_force_control.guard) are rejected and counted on /diagnostics.
 """
@@ -84,7 +86,7 @@ class SimNode(Node):
         for topic, who in ((m.TOPIC_TAU_P, "position_controller"), (m.TOPIC_TAU_F, "force_controller")):
             self.watch.create_subscription(JointState, topic, lambda data, who=who: self.answered.__setitem__(who, m.cdr_stamp_ns(data)),
                                            WATCH_QOS, raw=True)
-        self.latest: tuple[int, np.ndarray, float] | None = None  # realtime: (stamp, tau, monotonic s) of the newest command
+        self.latest: tuple[int, np.ndarray] | None = None  # realtime: (stamp, tau) of the newest command
         self.published_at = 0.0  # monotonic s of the last state publication (lockstep)
         self.step_published_at = 0.0  # monotonic s of the current step's first publication
         self.resent = 0
@@ -215,7 +217,7 @@ class SimNode(Node):
             return
         tau = m.effort(msg)
         if self.node_params.mode == "realtime":
-            self.latest = (t_ns, tau, time.monotonic())
+            self.latest = (t_ns, tau)
             return
         self.diag.clear(WATCHDOG, f"commands are back at t = {t_ns / 1e9:.3f} s")
         self.advance(tau)
@@ -243,18 +245,19 @@ class SimNode(Node):
             if now - self.last_tick_ns > 1.5 * self.sim.dt_ns:
                 self.misses += 1
         self.last_tick_ns = now
-        fresh = self.latest is not None and time.monotonic() - self.latest[2] <= self.node_params.command_timeout
-        if fresh:
-            self.diag.clear(WATCHDOG, f"commands are back at t = {self.sim.t_ns / 1e9:.3f} s")
-            self.ages_ns.append(self.sim.t_ns - self.latest[0])
-            tau = self.latest[1]
-        elif self.latest is None:
+        if self.latest is None:
             tau = (0.0, 0.0)  # before the first command
         else:
-            self.safe_steps += 1
-            self.diag.fault(WATCHDOG, f"no valid command for {self.node_params.command_timeout} s ({self.silent_node()} silent): "
-                            f"applying the safe torque ({self.node_params.safe_torque})")
-            tau = safe_torque(self.node_params, self.sim.dq)
+            age_ns = self.sim.t_ns - self.latest[0]
+            self.ages_ns.append(age_ns)
+            if age_ns <= m.seconds_to_ns(self.node_params.command_timeout):
+                self.diag.clear(WATCHDOG, f"commands are back at t = {self.sim.t_ns / 1e9:.3f} s")
+                tau = self.latest[1]
+            else:
+                self.safe_steps += 1
+                self.diag.fault(WATCHDOG, f"the newest command answers t = {self.latest[0] / 1e9:.3f} s, older than command_timeout = "
+                                f"{self.node_params.command_timeout} s ({self.silent_node()} silent): applying the safe torque ({self.node_params.safe_torque})")
+                tau = safe_torque(self.node_params, self.sim.dq)
         self.advance(tau)
 
     def finish(self) -> None:

@@ -77,7 +77,7 @@ class SimNodeParams:
     start_timeout: float = param(30.0, "how long to wait for the graph to connect before giving up, s", 0.1, 3600.0, read_only=True)
     resend_period: float = param(0.5, "lockstep: republish the current state if no command came for this long, s", 0.01, 60.0)
     lockstep_timeout: float = param(5.0, "lockstep: wall time without a command after which the step runs under the safe torque, s", 0.01, 3600.0)
-    command_timeout: float = param(0.05, "realtime: age of the latest command beyond which the safe torque applies, s", 0.001, 60.0)
+    command_timeout: float = param(0.05, "realtime: age of the newest command (sim time less the stamp of the state it answers) beyond which the safe torque applies, s", 0.001, 60.0)
     safe_torque: str = param("damping", "what the watchdog applies: zero, or joint damping -safe_damping dq", choices=("zero", "damping"))
     safe_damping: float = param(20.0, "joint damping of the safe torque, N m s/rad", 0.0, 1e5)
 

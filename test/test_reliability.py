@@ -493,6 +493,27 @@ def test_sim_node_in_realtime_never_applies_a_non_finite_command():
         assert all(s.name == "/sim_node" for s in diag.reports)
 
 
+def test_sim_node_in_realtime_applies_no_command_older_than_command_timeout():
+    """Realtime: a command is as old as the state it answers. One that arrives now but answers a
+    state older than command_timeout (a late answer after a stall) is not applied: the safe torque
+    is. One that answers a recent state is applied."""
+    late, fresh = np.array([4.0, -2.0]), np.array([3.0, -1.5])
+    params = ("mode:=realtime", "dt:=0.01", "duration:=3.0", "safe_torque:=zero", "command_timeout:=0.2")
+    with processes(start("sim_node", PAPER, *params)) as procs, probe() as p:
+        sim = SimHarness(p)
+        p.spin_until(lambda: len(sim.states.msgs) >= 60, TIMEOUT, "0.6 s of states")
+        sim.cmd.publish(torque(sim.states.stamps()[0], late))  # answers t = 0, at least 0.6 s ago
+        p.spin_for(0.3)
+        n_late = len(sim.states.msgs)
+        sim.cmd.publish(torque(sim.states.stamps()[-1], fresh))
+        p.spin_until(lambda: procs[0].poll() is not None, TIMEOUT, "the sim to finish its run")
+        assert procs[0].returncode == 0
+        efforts = [tuple(s.effort) for s in sim.states.msgs]
+        assert tuple(late) not in efforts, "a command older than command_timeout was applied"
+        assert set(efforts[:n_late]) == {(0.0, 0.0)}
+        assert tuple(fresh) in efforts[n_late:]
+
+
 # ----------------------------------------------------------------------------- fuzzing
 
 FUZZ_EXAMPLES = 150  # per node; each costs one round trip
