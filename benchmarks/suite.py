@@ -337,7 +337,8 @@ def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
                   r"cycle jitter p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms", text)
     diverged = "diverged" in text
     if not m:
-        return {"completed": False, "diverged": diverged, "note": (text.strip().splitlines() or ["no output"])[-1][:200]}
+        stop = [line for line in text.splitlines() if "stopping the run" in line or "ERROR" in line]
+        return {"completed": False, "diverged": diverged, "note": (stop or text.strip().splitlines() or ["no output"])[-1][:300]}
     misses, periods = int(m[1]), int(m[2])
     return {"completed": True, "diverged": diverged, "periods": periods, "miss_pct": 100.0 * misses / max(periods, 1),
             "age_ms": [float(m[3]), float(m[4]), float(m[5])], "jitter_ms": [float(m[6]), float(m[7]), float(m[8])]}
@@ -450,7 +451,8 @@ def table(r: dict) -> str:
                          f"p50/p99 {rt['age_ms'][0]:.0f}/{rt['age_ms'][1]:.0f} ms{'; diverged' if rt['diverged'] else ''} | misses | "
                          f"{rt['miss_pct']:.2f} % | p99 jitter < 0.5 ms, misses < 0.1 % |")
         else:
-            lines.append(f"| {label} | did not complete{' (diverged)' if rt['diverged'] else ''} | | | p99 jitter < 0.5 ms |")
+            why = rt["note"].split("]: ", 1)[-1].replace("|", "\\|")  # why the sim stopped, without the log prefix
+            lines.append(f"| {label} | did not complete: {why} | | | p99 jitter < 0.5 ms |")
     sf = r["sleep_floor"]
     lines.append(f"| 1 kHz sleep loop without ROS (the machine's real-time floor) | jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in sf['jitter_ms'])} ms "
                  f"| misses | {sf['miss_pct']:.2f} % | |")
