@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from hybrid_force_control.graph import node_arguments, sim_overrides
+from hybrid_force_control.graph import LOOP_NODES, node_arguments, run_overrides
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import take_waiting
 
@@ -178,10 +178,10 @@ def run_composed(
         logs = bag.parent / f"{bag.name}.logs"
         logs.mkdir(parents=True, exist_ok=True)
     overrides = overrides or {}
-    args = {name: node_arguments(name, config, overrides.get(name, [])) for name in ("position_controller", "force_controller", "torque_mixer")}
+    loop = run_overrides(overrides, mode, extra_subscribers=int(bag is not None))
+    args = {name: node_arguments(name, config, loop[name]) for name in LOOP_NODES}  # the sim last
     if bag is not None:
         args = {"mcap_recorder": node_arguments("mcap_recorder", config, [*overrides.get("mcap_recorder", []), f"bag_path:={bag}"]), **args}
-    args["sim_node"] = node_arguments("sim_node", config, sim_overrides(overrides.get("sim_node", []), mode, extra_subscribers=int(bag is not None)))
     classes = _node_classes(executor, mode)
     result = ComposedRun(bag=bag, logs=logs, executor=executor)
 

@@ -22,6 +22,7 @@ from hybrid_force_control.params import ConfigError, build, field_names, param
 from hybrid_force_control.position import PositionConfig
 from hybrid_force_control.rbfln import RanParams
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
+from hybrid_force_control.timebase import PacingParams
 from sim_node.simulator import SimNodeParams, SimParams
 
 @dataclass(frozen=True)
@@ -62,10 +63,10 @@ class PlayerConfig:
 
 # The dataclasses whose fields each node declares as parameters.
 NODE_PARAMS: dict[str, tuple[type, ...]] = {
-    "sim_node": (ArmParams, ContactParams, DisturbanceParams, SimParams, SimNodeParams, GuardParams),
-    "position_controller": (PositionConfig, GuardParams),
-    "force_controller": (ForceConfig, ArmParams, RanParams, GuardParams),
-    "torque_mixer": (MixerConfig, GuardParams),
+    "sim_node": (ArmParams, ContactParams, DisturbanceParams, SimParams, SimNodeParams, GuardParams, PacingParams),
+    "position_controller": (PositionConfig, GuardParams, PacingParams),
+    "force_controller": (ForceConfig, ArmParams, RanParams, GuardParams, PacingParams),
+    "torque_mixer": (MixerConfig, GuardParams, PacingParams),
     "mcap_recorder": (RecorderConfig,),
     "bag_player": (PlayerConfig,),
 }

@@ -74,9 +74,15 @@ def node_arguments(name: str, params_file: Path, overrides: Sequence[str] = (), 
     return argv
 
 
-def sim_overrides(overrides: Sequence[str], mode: str, extra_subscribers: int) -> list[str]:
-    """The sim's overrides for a run: the user's, then the pacing and the recorder's subscriptions."""
-    return [*overrides, f"mode:={mode}", f"extra_subscribers:={extra_subscribers}"]
+LOOP_NODES = ("position_controller", "force_controller", "torque_mixer", "sim_node")  # the nodes that declare PacingParams
+
+
+def run_overrides(overrides: dict[str, list[str]], mode: str, extra_subscribers: int) -> dict[str, list[str]]:
+    """Each loop node's overrides for a run, sim last: the user's, then the pacing, and for the sim
+    the recorder's subscriptions."""
+    out = {name: [*overrides.get(name, []), f"mode:={mode}"] for name in LOOP_NODES}
+    out["sim_node"].append(f"extra_subscribers:={extra_subscribers}")
+    return out
 
 
 @dataclass
@@ -168,7 +174,6 @@ def run_graph(
     result = GraphRun(bag=bag, logs=logs)
     started = time.monotonic()
     overrides = overrides or {}
-    sim_args = sim_overrides(overrides.get("sim_node", []), mode, extra_subscribers=1)
     context = rclpy.Context()
     # No rclpy signal handlers here: Ctrl-C must raise KeyboardInterrupt so the nodes get stopped.
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -180,8 +185,7 @@ def run_graph(
         executor.add_node(monitor)
         with Graph(config, logs) as graph:
             graph.start("mcap_recorder", [*overrides.get("mcap_recorder", []), f"bag_path:={bag}"])
-            node_overrides = {name: overrides.get(name, []) for name in ("position_controller", "force_controller", "torque_mixer")}
-            node_overrides["sim_node"] = sim_args  # last: the sim's process starts the run
+            node_overrides = run_overrides(overrides, mode, extra_subscribers=1)  # the sim last: its process starts the run
             grouped = {name: group for group in groups for name in group}
             sim = None
             for name in node_overrides:

@@ -41,6 +41,15 @@ TOPIC_COMMAND = "/joint_torque_command"
 # Every topic of the graph: reliable, so lockstep never loses a step, and deep enough that a recorder
 # falling behind a fast lockstep graph (it shares the cores) catches up instead of losing messages.
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+# The inputs of the control loop's nodes in real time: the newest message of each topic only. A
+# node that fell behind answers the newest state instead of working off a queue of old ones, each
+# answer later than the last (README "Real-time mode").
+NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def input_qos(mode: str) -> QoSProfile:
+    """The QoS a node of the loop subscribes its inputs with, in pacing `mode` (timebase.PacingParams)."""
+    return NEWEST_QOS if mode == "realtime" else QOS
 
 WORLD_FRAME = "world"
 STATE_NAMES = ("e_f", "de_f", "x2", "nn_output", "n_units", "in_contact", "U")
@@ -278,7 +287,7 @@ def read_wrench(data: bytes) -> WrenchStampedData:
 READERS = {JointState: read_joint_state, WrenchStamped: read_wrench}
 
 
-def subscribe(node, kind: type, topic: str, callback: Callable[[Any], None]):
+def subscribe(node, kind: type, topic: str, callback: Callable[[Any], None], qos: QoSProfile = QOS):
     """A raw subscription of node to topic whose bytes are read (READERS[kind]) and handed to
     callback; bytes that are no such message are counted on the node's diagnostics as
     `malformed`, with the reason."""
@@ -292,7 +301,7 @@ def subscribe(node, kind: type, topic: str, callback: Callable[[Any], None]):
             return
         callback(msg)
 
-    return node.create_subscription(kind, topic, on_data, QOS, raw=True)
+    return node.create_subscription(kind, topic, on_data, qos, raw=True)
 
 
 TOPIC_TYPES = {  # the graph's topics and the types of their messages

@@ -37,6 +37,7 @@ from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import GuardParams
 from hybrid_force_control.ros_params import NodeParameters, run_node, take_waiting
+from hybrid_force_control.timebase import PacingParams
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
 from sim_node.simulator import PlantDiverged, SimNodeParams, SimParams, Simulator, safe_torque
 
@@ -64,6 +65,7 @@ class SimNode(Node):
         super().__init__("sim_node", **kwargs)  # kwargs: rclpy Node options, e.g. cli_args in a composed process
         self.params = NodeParameters(self, "sim_node", kwargs.get("cli_args"))
         self.node_params: SimNodeParams = self.params.get(SimNodeParams)
+        self.mode = self.params.get(PacingParams).mode  # read-only
         sim_params: SimParams = self.params.get(SimParams)
         self.sim = Simulator(self.plant_from_params(), sim_params, limits=self.params.get(GuardParams))
         self.names = sim_params.joint_names
@@ -76,7 +78,7 @@ class SimNode(Node):
             m.TOPIC_WRENCH: self.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS),
             m.TOPIC_EE_POSE: self.create_publisher(PoseStamped, m.TOPIC_EE_POSE, m.QOS),
         }
-        self.command_sub = m.subscribe(self, JointState, m.TOPIC_COMMAND, self.on_command)
+        self.command_sub = m.subscribe(self, JointState, m.TOPIC_COMMAND, self.on_command, m.input_qos(self.mode))
         # The watchdog watches the controllers' torques too, to say who is silent. Their
         # subscriptions belong to a node of their own, /sim_node/watchdog, that no executor spins:
         # the middleware keeps the newest torque of each (depth 1), and silent_node() takes it
@@ -101,7 +103,7 @@ class SimNode(Node):
         self.waiting_since = time.monotonic()
         self.wait_timer = self.create_timer(0.02, self.wait_for_graph, clock=self.steady)
         self.get_logger().info(
-            f"{self.node_params.mode} run of {sim_params.duration} s at dt = {sim_params.dt} s; waiting for the graph"
+            f"{self.mode} run of {sim_params.duration} s at dt = {sim_params.dt} s; waiting for the graph"
         )
 
     def destroy_node(self) -> None:
@@ -148,7 +150,7 @@ class SimNode(Node):
         self.get_logger().info("graph connected; starting")
         self.running = True
         self.publish_state()
-        if self.node_params.mode == "lockstep":
+        if self.mode == "lockstep":
             self.create_timer(0.05, self.lockstep_watchdog, clock=self.steady)
         else:
             self.create_timer(self.sim.sim.dt, self.tick, clock=self.steady)
@@ -189,7 +191,7 @@ class SimNode(Node):
     def silent_node(self) -> str:
         """Which node the missing command waits for, judged from the torques seen for this step."""
         take_waiting(self.watch)
-        t = self.latest[0] if self.node_params.mode == "realtime" and self.latest else self.sim.t_ns
+        t = self.latest[0] if self.mode == "realtime" and self.latest else self.sim.t_ns
         silent = [who for who, stamp in self.answered.items() if stamp < t]
         return " and ".join(silent) if silent else "torque_mixer"
 
@@ -198,7 +200,7 @@ class SimNode(Node):
             return
         reason = m.check_torque(msg, self.names, self.params.get(GuardParams))
         t_ns = m.stamp_ns(msg)
-        if not reason and self.node_params.mode == "realtime":
+        if not reason and self.mode == "realtime":
             if self.latest and t_ns == self.latest[0]:
                 return  # a repeat of the newest command
             min_period = m.seconds_to_ns(self.params.get(GuardParams).min_input_period)
@@ -216,7 +218,7 @@ class SimNode(Node):
             self.diag.reject(m.TOPIC_COMMAND, reason, f"stamp {t_ns} ns at step {self.sim.t_ns} ns")
             return
         tau = m.effort(msg)
-        if self.node_params.mode == "realtime":
+        if self.mode == "realtime":
             self.latest = (t_ns, tau)
             return
         self.diag.clear(WATCHDOG, f"commands are back at t = {t_ns / 1e9:.3f} s")
@@ -272,7 +274,7 @@ class SimNode(Node):
             log.warn(f"{self.safe_steps} step(s) ran under the safe torque")
         if self.diag.total_rejected:
             log.warn(f"{self.diag.total_rejected} command(s) rejected")
-        if self.node_params.mode == "realtime":
+        if self.mode == "realtime":
             ages = np.array(self.ages_ns or [0]) / 1e6
             jitter = np.array(self.jitter_ns or [0]) / 1e6
             log.info(

@@ -71,7 +71,6 @@ class SimParams:
 class SimNodeParams:
     """How the sim node paces the run; the offline engine has no use for these."""
 
-    mode: str = param("lockstep", "lockstep: step k+1 once the command for step k arrives; realtime: wall-clock timer, zero-order hold", choices=("lockstep", "realtime"), read_only=True)
     stop_at_end: bool = param(True, "exit after `duration` of simulated time", read_only=True)
     extra_subscribers: int = param(0, "subscribers (e.g. a recorder) that every sim topic needs, beyond the controllers, before the first step", 0, 100, read_only=True)
     start_timeout: float = param(30.0, "how long to wait for the graph to connect before giving up, s", 0.1, 3600.0, read_only=True)

@@ -93,6 +93,37 @@ def test_position_controller_answers_each_state_with_its_stamp():
             assert list(m.effort(msg)) == list(ref.step(ns_to_s(k * DT_NS), tuple(Q), tuple(DQ)))
 
 
+BURST = 300  # states published back to back, faster than a node answers them
+
+
+def burst_answers(mode: str) -> list[int]:
+    """The stamps the position controller, in pacing `mode`, answers of BURST states sent at once."""
+    with processes(start("position_controller", PAPER, f"mode:={mode}")), probe() as p:
+        js = p.node.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS)
+        tau = Inbox(p.node, JointState, m.TOPIC_TAU_P)
+        wait_matched(p, [js], [tau], settle=QUIET)
+        data = [m.joint_state_cdr(k * DT_NS, NAMES, Q, DQ, ()) for k in range(BURST)]
+        for d in data:
+            js.publish(d)
+        last = (BURST - 1) * DT_NS
+        p.spin_until(lambda: last in tau.stamps(), TIMEOUT, "the answer to the last state")
+        p.spin_for(QUIET)
+        return tau.stamps()
+
+
+def test_controller_in_lockstep_answers_every_state_of_a_burst_in_order():
+    assert burst_answers("lockstep") == [k * DT_NS for k in range(BURST)]
+
+
+def test_controller_in_realtime_answers_the_newest_state_and_drops_the_older():
+    """Real time: a node that falls behind takes the newest input only (messages.NEWEST_QOS), so
+    of a burst it answers the last state and skips most of the others; what it answers is in order."""
+    stamps = burst_answers("realtime")
+    assert stamps[-1] == (BURST - 1) * DT_NS
+    assert stamps == sorted(set(stamps))
+    assert len(stamps) < BURST / 2
+
+
 def test_torque_mixer_sums_torques_of_the_same_stamp_only():
     """The command is tau_p + tau_f for a stamp both arrived for, and nothing for an unpaired stamp."""
     with processes(start("torque_mixer", PAPER)), probe() as p:

@@ -489,7 +489,11 @@ def test_sim_node_in_realtime_never_applies_a_non_finite_command():
         efforts = [tuple(s.effort) for s in states]
         assert set(efforts[:n_before]) == {(0.0, 0.0)}, "a torque was applied before the first good command"
         assert set(efforts) == {(0.0, 0.0), tuple(good)}, "applied something other than zero or the good command"
-        assert rejections(diag.reports[-1]) == expected_keys({(topic, "non_finite"): len(bad)})
+        # In real time the sim takes the newest command only (messages.NEWEST_QOS): one overwritten
+        # by the next before it was taken is neither applied nor counted.
+        counted = rejections(diag.reports[-1])
+        assert set(counted) == set(expected_keys({(topic, "non_finite"): 1}))
+        assert 0 < counted[f"rejected {topic} non_finite"] == counted["rejected total"] <= len(bad)
         assert all(s.name == "/sim_node" for s in diag.reports)
 
 
