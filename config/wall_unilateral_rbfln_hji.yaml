@@ -19,6 +19,7 @@ sim_node:
     start_y: 0.0
     elbow: up
     clock_period: 0.01       # s, /clock at 100 Hz of sim time, README "Sim time"
+    command_timeout: 0.005   # s, real time: 5 periods, README "Real-time mode" (at least 2 dt for another dt)
     # True arm: Liu (2013) link masses and lengths, with an unmodelled 0.3 kg payload on link 2.
     m1: 1.0
     m2: 1.8
