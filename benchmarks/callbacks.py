@@ -49,13 +49,13 @@ def timed_publish(self, msg):
 subscribe = m.subscribe
 
 
-def timed_subscribe(node, kind, topic, callback):
+def timed_subscribe(node, kind, topic, callback, *qos):
     def timed(msg):
         t0, published = clock(), sums["publish_s"]
         callback(msg)
         sums["python_s"] += clock() - t0 - (sums["publish_s"] - published)  # less the publishes inside
         sums["callbacks"] += 1
-    return subscribe(node, kind, topic, timed)
+    return subscribe(node, kind, topic, timed, *qos)
 
 
 rclpy.publisher.Publisher.publish, m.subscribe = timed_publish, timed_subscribe
