@@ -51,6 +51,7 @@ def input_qos(mode: str) -> QoSProfile:
     """The QoS a node of the loop subscribes its inputs with, in pacing `mode` (timebase.PacingParams)."""
     return NEWEST_QOS if mode == "realtime" else QOS
 
+
 WORLD_FRAME = "world"
 STATE_NAMES = ("e_f", "de_f", "x2", "nn_output", "n_units", "in_contact", "U")
 
