@@ -36,8 +36,9 @@ class ForceControllerNode(Node):
         self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_TAU_F, m.QOS)
         self.state_pub = self.create_publisher(JointState, m.TOPIC_FORCE_STATE, m.QOS)
+        qos = m.input_qos(self, self.params.get(PacingParams).mode)
         for i, kind in enumerate((JointState, WrenchStamped)):
-            m.subscribe(self, kind, INPUTS[i], functools.partial(self.arrived, i), m.input_qos(self.params.get(PacingParams).mode))
+            m.subscribe(self, kind, INPUTS[i], functools.partial(self.arrived, i), qos)
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
     def reset(self) -> None:

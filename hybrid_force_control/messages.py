@@ -47,9 +47,13 @@ QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=Relia
 NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def input_qos(mode: str) -> QoSProfile:
-    """The QoS a node of the loop subscribes its inputs with, in pacing `mode` (timebase.PacingParams)."""
-    return NEWEST_QOS if mode == "realtime" else QOS
+def input_qos(node, mode: str) -> QoSProfile:
+    """The QoS `node`, a node of the loop, subscribes its inputs with in pacing `mode`
+    (timebase.PacingParams); in real time its log says so."""
+    if mode != "realtime":
+        return QOS
+    node.get_logger().info("real time: each input keeps its newest message only")
+    return NEWEST_QOS
 
 
 WORLD_FRAME = "world"

@@ -26,7 +26,7 @@ class PositionControllerNode(Node):
         self.diag = Diagnostics(self)
         self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_TAU_P, m.QOS)
-        m.subscribe(self, JointState, m.TOPIC_JOINT_STATES, self.on_state, m.input_qos(self.params.get(PacingParams).mode))
+        m.subscribe(self, JointState, m.TOPIC_JOINT_STATES, self.on_state, m.input_qos(self, self.params.get(PacingParams).mode))
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
     def reset(self) -> None:

@@ -39,8 +39,9 @@ class TorqueMixerNode(Node):
         self.diag = Diagnostics(self)
         self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)
+        qos = m.input_qos(self, self.params.get(PacingParams).mode)
         for i in range(2):
-            m.subscribe(self, JointState, INPUTS[i], functools.partial(self.arrived, i), m.input_qos(self.params.get(PacingParams).mode))
+            m.subscribe(self, JointState, INPUTS[i], functools.partial(self.arrived, i), qos)
         self.create_timer(CHECK_PERIOD_S, self.cover_for_silent, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
