@@ -21,9 +21,10 @@ from hybrid_force_control.mixer import MixerConfig
 from hybrid_force_control.params import ConfigError, build, field_names, param
 from hybrid_force_control.position import PositionConfig
 from hybrid_force_control.rbfln import RanParams
-from sim_node.plant import ContactParams, DisturbanceParams, Plant
 from hybrid_force_control.timebase import PacingParams
+from sim_node.plant import ContactParams, DisturbanceParams, Plant
 from sim_node.simulator import SimNodeParams, SimParams
+
 
 @dataclass(frozen=True)
 class RecorderConfig:
