@@ -129,6 +129,10 @@ def processes(*procs: subprocess.Popen) -> Iterator[list[subprocess.Popen]]:
 
 
 SIGINT_RUN_S = 100.0  # s of sim time: even a fast run (thousands of steps/s) is still going at the SIGINT
+# The arm holds y_d = 0.5 m on the wall: with the paper's 0.007 m/s, paper_pd's arm leaves its input
+# range at 24.5 s of sim time, which a fast composed run reaches before a SIGINT sent 1 s after the
+# log says "graph connected" (its lines reach the file late), and then republishes a state.
+SIGINT_HOLD = ("--set", "position_controller.y_d_rate=0.0")
 
 
 def interrupt_run(argv: Sequence[str], logs: Path, after_s: float) -> int:

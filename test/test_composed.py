@@ -14,7 +14,7 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagReader, decode
 from hybrid_force_control.composed import EXECUTORS, LOG_FILE
 from hybrid_force_control.config import read_parameter_file
-from rosutil import SIGINT_RUN_S, interrupt_run
+from rosutil import SIGINT_HOLD, SIGINT_RUN_S, interrupt_run
 from test_graph import GRAPH_TOPICS, HFC, PAPER, by_topic, count_of, hfc
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
@@ -87,7 +87,7 @@ def test_composed_refuses_offline_and_a_bad_override():
 def test_sigint_ends_the_run_and_leaves_a_readable_bag(tmp_path):
     """SIGINT mid-run: the sim stops, the recorder finalizes the bag, hfc exits 130 as for the graph."""
     bag = tmp_path / "interrupted"
-    status = interrupt_run([*HFC, "run", str(PAPER["pd"]), "--composed", "--bag", str(bag), "--duration", str(SIGINT_RUN_S)],
+    status = interrupt_run([*HFC, "run", str(PAPER["pd"]), "--composed", "--bag", str(bag), "--duration", str(SIGINT_RUN_S), *SIGINT_HOLD],
                            tmp_path / "interrupted.logs", 1.0)
     assert status == 130
     states = [m.stamp_ns(decode(r)) for r in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]

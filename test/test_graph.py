@@ -22,7 +22,7 @@ from hybrid_force_control.engine import run as run_offline
 from hybrid_force_control.graph import CONTAINER, NODES, PACKAGE, executable, ros_environment
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.runbag import signals_from_bag
-from rosutil import CONFIG, SIGINT_RUN_S, interrupt_run
+from rosutil import CONFIG, SIGINT_HOLD, SIGINT_RUN_S, interrupt_run
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
 
@@ -179,7 +179,7 @@ def test_sigint_stops_every_node_and_leaves_a_readable_bag(tmp_path):
     """SIGINT to `hfc run` mid-run: all node processes exit without a traceback, and the bag is finalized and readable."""
     bag = tmp_path / "interrupted"
     logs = tmp_path / "interrupted.logs"
-    status = interrupt_run([*HFC, "run", str(PAPER["pd"]), "--bag", str(bag), "--duration", str(SIGINT_RUN_S)], logs, 2.0)
+    status = interrupt_run([*HFC, "run", str(PAPER["pd"]), "--bag", str(bag), "--duration", str(SIGINT_RUN_S), *SIGINT_HOLD], logs, 2.0)
     assert status == 130
     assert node_pids(bag) == []
     # The signal lands in the middle of callbacks that publish: none of them may fail on a context already shut down.

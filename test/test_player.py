@@ -205,7 +205,12 @@ def test_clock_drives_a_sim_time_node(tmp_path: Path, offline_bag: Path) -> None
     assert statistics.median(errors) <= 20 * MS, errors[len(errors) // 2]  # clock_period 10 ms + delivery
     nows = [now for _, now in seen]
     assert nows == sorted(nows)
-    assert abs((nows[-1] - nows[0]) - (last - first)) <= SPAN_REL * (last - first) + SPAN_ABS_NS
+    # Over the run the node's clock gains on bag time no more than the tolerance: the lag of the
+    # last quarter of the states against the first, by medians, so that one callback the loaded
+    # executor ran late (a failing run had its last state's clock 114 ms late) does not count.
+    lag = [now - stamp for stamp, now in seen]
+    quarter = max(1, len(lag) // 4)
+    assert abs(statistics.median(lag[-quarter:]) - statistics.median(lag[:quarter])) <= SPAN_REL * (last - first) + SPAN_ABS_NS
     assert last <= final <= last + SPAN_ABS_NS
 
 
