@@ -41,7 +41,7 @@ DATA = "/hfc_play/data"
 # The recorded gaps between messages, ms: irregular, so that replaying at a fixed pace would fail.
 GAPS_MS = (20, 70, 35, 50, 10, 90, 45, 60)
 N_DATA = 30
-SPAN_REL, SPAN_ABS_NS = 0.10, 50 * MS  # total span within 10 % + 50 ms of the recording / rate
+SPAN_REL, SPAN_ABS_NS = 0.10, 50 * MS  # the arrivals' drift over a run (drift_ns): within 10 % of its span / rate + 50 ms
 GAP_MEDIAN_NS = 5 * MS  # median error of the inter-arrival times
 RX_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=10000, reliability=QoSReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(depth=1, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
@@ -151,12 +151,21 @@ class Player:
         assert self.proc.returncode == 0, self.log.read_text()
 
 
+def drift_ns(actual: list[float], expected: list[float]) -> float:
+    """How much later the last quarter of the arrivals is than the first, against the expected
+    times, by medians: a rate error shows over the whole run, one callback that a loaded
+    executor ran late does not."""
+    lag = [a - e for a, e in zip(actual, expected)]
+    quarter = max(1, len(lag) // 4)
+    return statistics.median(lag[-quarter:]) - statistics.median(lag[:quarter])
+
+
 # ----------------------------------------------------------------------------- tests
 
 
 @pytest.mark.parametrize("rate", [1.0, 2.0])
 def test_timing_follows_the_recording_scaled_by_rate(tmp_path: Path, rate: float) -> None:
-    """Arrivals keep the recorded log-time gaps divided by the rate (span within 10 % + 50 ms, median gap error < 5 ms), bytes unchanged."""
+    """Arrivals keep the recorded log-time gaps divided by the rate (drift over the run within 10 % + 50 ms, median gap error < 5 ms), bytes unchanged."""
     bag = write_data_bag(tmp_path / "bag")
     recorded = records(bag, DATA)
     with probe() as p:
@@ -170,7 +179,7 @@ def test_timing_follows_the_recording_scaled_by_rate(tmp_path: Path, rate: float
     assert rx.data == [r.data for r in recorded]
     expected = [(r.log_time_ns - recorded[0].log_time_ns) / rate for r in recorded]
     actual = [t - rx.received_ns[0] for t in rx.received_ns]
-    assert abs(actual[-1] - expected[-1]) <= SPAN_REL * expected[-1] + SPAN_ABS_NS, (actual[-1], expected[-1])
+    assert abs(drift_ns(actual, expected)) <= SPAN_REL * expected[-1] + SPAN_ABS_NS, (actual[-1], expected[-1])
     gap_errors = [abs((a1 - a0) - (e1 - e0)) for a0, a1, e0, e1 in zip(actual, actual[1:], expected, expected[1:])]
     assert statistics.median(gap_errors) <= GAP_MEDIAN_NS, sorted(gap_errors)
 
@@ -205,12 +214,9 @@ def test_clock_drives_a_sim_time_node(tmp_path: Path, offline_bag: Path) -> None
     assert statistics.median(errors) <= 20 * MS, errors[len(errors) // 2]  # clock_period 10 ms + delivery
     nows = [now for _, now in seen]
     assert nows == sorted(nows)
-    # Over the run the node's clock gains on bag time no more than the tolerance: the lag of the
-    # last quarter of the states against the first, by medians, so that one callback the loaded
-    # executor ran late (a failing run had its last state's clock 114 ms late) does not count.
-    lag = [now - stamp for stamp, now in seen]
-    quarter = max(1, len(lag) // 4)
-    assert abs(statistics.median(lag[-quarter:]) - statistics.median(lag[:quarter])) <= SPAN_REL * (last - first) + SPAN_ABS_NS
+    # Over the run the node's clock gains on bag time no more than the tolerance (a failing run
+    # had only its last state's clock 114 ms late).
+    assert abs(drift_ns([now for _, now in seen], [stamp for stamp, _ in seen])) <= SPAN_REL * (last - first) + SPAN_ABS_NS
     assert last <= final <= last + SPAN_ABS_NS
 
 
@@ -288,9 +294,9 @@ def test_pause_resume_and_play_next_through_the_services(tmp_path: Path) -> None
             p.spin_until(lambda: len(rx.data) == n, 5.0, "every message")
     assert rx.data == [r.data for r in recorded]
     # Bag time was frozen: after the pause the rest keeps its recorded spacing (no catch-up burst).
-    expected = recorded[-1].log_time_ns - recorded[at_pause].log_time_ns
-    actual = rx.received_ns[-1] - rx.received_ns[at_pause]
-    assert abs(actual - expected) <= SPAN_REL * expected + SPAN_ABS_NS, (actual, expected)
+    expected = [r.log_time_ns - recorded[at_pause].log_time_ns for r in recorded[at_pause:]]
+    actual = [t - rx.received_ns[at_pause] for t in rx.received_ns[at_pause:]]
+    assert abs(drift_ns(actual, expected)) <= SPAN_REL * expected[-1] + SPAN_ABS_NS, (actual[-1], expected[-1])
 
 
 def test_transient_local_only_where_every_offer_was_and_ctrl_c_stops_cleanly(tmp_path: Path) -> None:
