@@ -44,7 +44,7 @@ import numpy as np
 
 from hybrid_force_control import messages as m
 from hybrid_force_control.config import load_scenario
-from hybrid_force_control.graph import check_groups
+from hybrid_force_control.graph import check_groups, last_error
 
 import callbacks  # benchmarks/callbacks.py and flood.py: this script's directory is on the path
 from flood import cpu_s
@@ -337,8 +337,8 @@ def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
                   r"cycle jitter p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms", text)
     diverged = "diverged" in text
     if not m:
-        stop = [line for line in text.splitlines() if "stopping the run" in line or "ERROR" in line]
-        return {"completed": False, "diverged": diverged, "note": (stop or text.strip().splitlines() or ["no output"])[-1][:300]}
+        why = last_error(log).removeprefix(": ")  # the sim's reason, as hfc run gives it
+        return {"completed": False, "diverged": diverged, "note": (why or (text.strip().splitlines() or ["no output"])[-1])[:300]}
     misses, periods = int(m[1]), int(m[2])
     return {"completed": True, "diverged": diverged, "periods": periods, "miss_pct": 100.0 * misses / max(periods, 1),
             "age_ms": [float(m[3]), float(m[4]), float(m[5])], "jitter_ms": [float(m[6]), float(m[7]), float(m[8])]}
@@ -451,7 +451,7 @@ def table(r: dict) -> str:
                          f"p50/p99 {rt['age_ms'][0]:.0f}/{rt['age_ms'][1]:.0f} ms{'; diverged' if rt['diverged'] else ''} | misses | "
                          f"{rt['miss_pct']:.2f} % | p99 jitter < 0.5 ms, misses < 0.1 % |")
         else:
-            why = rt["note"].split("]: ", 1)[-1].replace("|", "\\|")  # why the sim stopped, without the log prefix
+            why = rt["note"].replace("|", "\\|")
             lines.append(f"| {label} | did not complete: {why} | | | p99 jitter < 0.5 ms |")
     sf = r["sleep_floor"]
     lines.append(f"| 1 kHz sleep loop without ROS (the machine's real-time floor) | jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in sf['jitter_ms'])} ms "
