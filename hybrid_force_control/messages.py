@@ -27,7 +27,7 @@ from sensor_msgs.msg import JointState
 
 from hybrid_force_control.force import ForceState
 from hybrid_force_control.guard import GuardParams, check_joint_message, check_values
-from hybrid_force_control.timebase import stamp_to_ns
+from hybrid_force_control.timebase import PacingParams, stamp_to_ns
 
 TOPIC_CLOCK = "/clock"
 TOPIC_JOINT_STATES = "/joint_states"
@@ -47,10 +47,10 @@ QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=Relia
 NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def input_qos(node, mode: str) -> QoSProfile:
-    """The QoS `node`, a node of the loop, subscribes its inputs with in pacing `mode`
-    (timebase.PacingParams); in real time its log says so."""
-    if mode != "realtime":
+def input_qos(node) -> QoSProfile:
+    """The QoS `node`, a node of the loop (its `params` declare timebase.PacingParams), subscribes
+    its inputs with in its pacing mode; in real time its log says so."""
+    if node.params.get(PacingParams).mode != "realtime":
         return QOS
     node.get_logger().info("real time: each input keeps its newest message only")
     return NEWEST_QOS

@@ -78,7 +78,7 @@ class SimNode(Node):
             m.TOPIC_WRENCH: self.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS),
             m.TOPIC_EE_POSE: self.create_publisher(PoseStamped, m.TOPIC_EE_POSE, m.QOS),
         }
-        self.command_sub = m.subscribe(self, JointState, m.TOPIC_COMMAND, self.on_command, m.input_qos(self, self.mode))
+        self.command_sub = m.subscribe(self, JointState, m.TOPIC_COMMAND, self.on_command, m.input_qos(self))
         # The watchdog watches the controllers' torques too, to say who is silent. Their
         # subscriptions belong to a node of their own, /sim_node/watchdog, that no executor spins:
         # the middleware keeps the newest torque of each (depth 1), and silent_node() takes it
