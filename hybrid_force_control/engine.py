@@ -78,15 +78,20 @@ class ClosedLoop:
         return cls(Simulator(scenario.plant, scenario.sim, limits=scenario.sim_guard), PositionController(scenario.position),
                    ForceController(scenario.force, scenario.force_arm, scenario.ran), Mixer(scenario.mixer))
 
-    def step(self) -> tuple:
-        """Measure, both loops, mix, integrate; (measurement, t, tau_p, tau_f, tau, force state)."""
+    def command(self) -> tuple:
+        """Measure, both loops, mix; (measurement, t, tau_p, tau_f, tau, force state). The plant
+        has not moved: step() applies tau, a study of late commands (benchmarks/latency.py) another."""
         m = self.sim.measure()
         t = ns_to_s(m.t_ns)
         tau_p = self.position.step(t, m.q, m.dq)
         tau_f, fs = self.force.step(t, m.q, m.dq, m.f)
-        tau = self.mixer.step(t, tau_p, tau_f)
-        self.sim.advance(tau)
-        return m, t, tau_p, tau_f, tau, fs
+        return m, t, tau_p, tau_f, self.mixer.step(t, tau_p, tau_f), fs
+
+    def step(self) -> tuple:
+        """command(), then integrate the period under its tau."""
+        out = self.command()
+        self.sim.advance(out[4])
+        return out
 
 
 PROGRESS_EVERY = 100  # steps between two progress calls

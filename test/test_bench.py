@@ -1,4 +1,4 @@
-"""benchmarks/suite.py's step by segment, on a bag whose publish times are known."""
+"""benchmarks/suite.py's step by segment, on a bag whose publish times are known; benchmarks/latency.py's loop."""
 from __future__ import annotations
 
 import sys
@@ -10,6 +10,7 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagWriter
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import latency  # noqa: E402
 import suite  # noqa: E402
 
 DT_NS = 1_000_000
@@ -60,3 +61,17 @@ def test_a_step_the_recorder_missed_is_left_out(tmp_path):
     h = suite.hops(path)
     assert h["torque_mixer answers"] == pytest.approx(150)
     assert h["step"] == pytest.approx(700)
+
+
+def test_latency_loop_without_lateness_is_the_offline_engine():
+    """latency.py's loop (ClosedLoop.command, then the plant under the torque it chooses) with no
+    lateness ends at engine.run's force, and delayed(1) hands the plant each command a step later."""
+    from hybrid_force_control.config import load_scenario
+    from hybrid_force_control.engine import run
+
+    scenario = load_scenario(Path(__file__).resolve().parents[1] / "config" / "paper_pd.yaml", {"sim_node": {"duration": 1.0}})
+    final = run(scenario).f[-1, 0]
+    assert latency.outcome(scenario, latency.delayed(0)) == f"settles, f = {final:.3f} N"
+    assert latency.outcome(scenario, latency.stalled(0, 0, None)) == f"settles, f = {final:.3f} N"
+    late = latency.delayed(1)
+    assert [late(k, (float(k), 0.0), None) for k in range(3)] == [(0.0, 0.0), (0.0, 0.0), (1.0, 0.0)]
