@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import math
+from operator import mul
 
 from hybrid_force_control.params import ConfigError, param
 
@@ -119,13 +120,14 @@ class Rbfln:
         """
         if not enabled:
             return
-        gw, gv, kw, kv = dt * gain_w * s, dt * gain_v * s, 1.0 - dt * eta, 1.0 - dt * lam
-        if not (gain_w or gain_v):  # the paper's law: decay only (adding the zero terms changes no value)
-            self.W = [kw * w for w in self.W]
-            self.V = [kv * v for v in self.V]
-            return
-        self.W = [kw * w + gw * p for p, w in zip(phi, self.W)]
+        kw, kv = 1.0 - dt * eta, 1.0 - dt * lam
         v0, v1, v2, v3, v4 = self.V
+        if not (gain_w or gain_v):  # the paper's law: decay only (adding the zero terms changes no value)
+            self.W = list(map(kw.__mul__, self.W))  # kw * w, without a comprehension's frame
+            self.V = [kv * v0, kv * v1, kv * v2, kv * v3, kv * v4]
+            return
+        gw, gv = dt * gain_w * s, dt * gain_v * s
+        self.W = [kw * w + gw * p for p, w in zip(phi, self.W)]
         self.V = [kv * v0 + gv, kv * v1 + gv * X[0], kv * v2 + gv * X[1], kv * v3 + gv * X[2], kv * v4 + gv * X[3]]
 
     def grow(self, X: tuple, nearest: float, error: float, t: float, enabled: bool = True) -> bool:
@@ -150,7 +152,7 @@ class Rbfln:
         W = self.W
         if not enabled or not W:
             return 0
-        contribution = [abs(w * p) for w, p in zip(W, phi)]
+        contribution = list(map(abs, map(mul, W, phi)))
         if len(phi) < len(W):
             contribution += [0.0] * (len(W) - len(phi))
         bound = self.ran.prune_threshold * max(contribution)

@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from hybrid_force_control.arm import ArmParams, kinematics
+from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.lanes import SCALAR, Ops
 from hybrid_force_control.params import param
 
@@ -84,24 +84,19 @@ def disturbance_torque(d: DisturbanceParams, dq1, dq2, t: float, ops: Ops = SCAL
     return -b1 * dq1 - f1 * ops.tanh(dq1 / v) + a1 * wave, -b2 * dq2 - f2 * ops.tanh(dq2 / v) + a2 * wave
 
 
-def measure(plant: Plant, q1, q2, dq1, dq2, ops: Ops = SCALAR) -> tuple:
-    """((x, y), (f_x, f_y)): tool position, m, and the wrench on the wall, N, as a sensor reads them."""
-    x, y, j00, j01, j10, j11 = kinematics(plant.arm, q1, q2, ops)
-    return (x, y), contact_wrench(plant.contact, x, j00 * dq1 + j01 * dq2, j10 * dq1 + j11 * dq2, ops)
-
-
 class Dynamics(NamedTuple):
-    """The plant's right-hand side and integrator, with its numbers bound (see dynamics())."""
+    """The plant's sensors, right-hand side and integrator, with its numbers bound (see dynamics())."""
 
+    measure: Callable  # (q1, q2, dq1, dq2) -> ((x, y), (f_x, f_y)): tool position, m, and the wrench on the wall, N
     acceleration: Callable  # (q1, q2, dq1, dq2, tau1, tau2, t) -> (ddq1, ddq2)
     step: Callable  # (q1, q2, dq1, dq2, tau1, tau2, t, dt, substeps) -> ((q1, q2), (dq1, dq2))
 
 
 def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
-    """M ddq = tau - J^T f + omega - C dq - g and its RK4 integrator, for one plant.
+    """What the sensors read, M ddq = tau - J^T f + omega - C dq - g, and its RK4 integrator, for one plant.
 
     The formulas are those of arm.py, contact_wrench and disturbance_torque, written out in one
-    function body with the plant's numbers bound once: on floats a call is then a few
+    function body each with the plant's numbers bound once: on floats a call is then a few
     microseconds, several times less than through the separate functions. Terms that are zero
     in this plant (gravity in the paper's horizontal plane, the friction of a frictionless wall,
     and the tool velocity, which only that friction and the unilateral model's damping use) are
@@ -122,6 +117,24 @@ def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
     sin, cos, tanh, where, maximum = ops.sin, ops.cos, ops.tanh, ops.where, ops.maximum
     gravity = bool(np.any(g0 != 0.0))
     friction = bool(np.any(mu != 0.0))
+
+    def measure(q1, q2, dq1, dq2):
+        s1, c1 = sin(q1), cos(q1)
+        q12 = q1 + q2
+        s12, c12 = sin(q12), cos(q12)
+        # tool and Jacobian (arm.kinematics)
+        a, b = l1 * c1, l2 * c12
+        c, d = l1 * s1, l2 * s12
+        x, j00, j01 = a + b, -c - d, -d
+        dy = x * dq1 + b * dq2
+        # wall (contact_wrench); a frictionless wall's f_y is a zero, signed as the friction term's would be
+        pen = x - wall_x
+        if linear:
+            fx = k_e * pen
+        else:
+            fx = where(pen > 0.0, maximum(k_e * pen + b_e * (j00 * dq1 + j01 * dq2), 0.0), 0.0 * pen)
+        fy = mu * maximum(fx, 0.0) * tanh(dy / v_f) if friction else 0.0 * dy
+        return (x, c + d), (fx, fy)
 
     def acceleration(q1, q2, dq1, dq2, tau1, tau2, t):
         s1, c1 = sin(q1), cos(q1)
@@ -176,7 +189,12 @@ def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
             v1, v2 = v1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1), v2 + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
         return (q1, q2), (v1, v2)
 
-    return Dynamics(acceleration, step)
+    return Dynamics(measure, acceleration, step)
+
+
+def measure(plant: Plant, q1, q2, dq1, dq2, ops: Ops = SCALAR) -> tuple:
+    """((x, y), (f_x, f_y)): tool position, m, and the wrench on the wall, N, as a sensor reads them."""
+    return dynamics(plant, ops).measure(q1, q2, dq1, dq2)
 
 
 def acceleration(plant: Plant, q: tuple, dq: tuple, tau: tuple, t: float) -> tuple:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from math import isfinite
 from typing import NamedTuple
 
 import numpy as np
@@ -16,7 +17,7 @@ from hybrid_force_control.guard import GuardParams
 from hybrid_force_control.lanes import SCALAR, Ops, clip
 from hybrid_force_control.params import ConfigError, param
 from hybrid_force_control.timebase import ns_to_s
-from sim_node.plant import Plant, dynamics, measure
+from sim_node.plant import Plant, dynamics
 
 
 class PlantDiverged(ValueError):
@@ -108,6 +109,7 @@ class Simulator:
         self.sim = sim
         self.limits = limits
         self.dt_ns = sim.dt_ns
+        self._dt = ns_to_s(self.dt_ns)  # s
         self.k = 0
         q1, q2 = inverse_kinematics(plant.arm, np.array([sim.start_x, sim.start_y]), sim.elbow).tolist() if lanes is None else \
             ik(plant.arm, np.full(lanes, sim.start_x), np.full(lanes, sim.start_y), elbow_sign(sim.elbow), ops)
@@ -130,7 +132,7 @@ class Simulator:
         return self.k * self.dt_ns
 
     def measure(self) -> Measurement:
-        r, f = measure(self.plant, *self.q, *self.dq, self.ops)
+        r, f = self._dynamics.measure(*self.q, *self.dq)
         return Measurement(self.t_ns, self.q, self.dq, r, f, self.tau)
 
     def advance(self, tau: tuple) -> None:
@@ -142,24 +144,29 @@ class Simulator:
         |tau|): the controllers would refuse that state and every one after it, and a lockstep
         graph would go on only on its watchdog's safe torque, one lockstep_timeout per step.
         """
-        ops = self.ops
-        (u1, u2), (l1, l2) = tau, self.sim.torque_limit
-        if ops is SCALAR and not (math.isfinite(u1) and math.isfinite(u2)):
-            raise PlantDiverged(f"refusing to integrate a non-finite torque {[float(u1), float(u2)]}", ns_to_s(self.t_ns))
-        tau = (clip(ops, u1, -l1, l1), clip(ops, u2, -l2, l2))
+        ops, sim = self.ops, self.sim
+        (u1, u2), (l1, l2) = tau, sim.torque_limit
+        t = ns_to_s(self.k * self.dt_ns)
+        scalar = ops is SCALAR
+        if scalar:
+            if not (isfinite(u1) and isfinite(u2)):
+                raise PlantDiverged(f"refusing to integrate a non-finite torque {[float(u1), float(u2)]}", t)
+            tau = (-l1 if u1 < -l1 else (l1 if u1 > l1 else u1), -l2 if u2 < -l2 else (l2 if u2 > l2 else u2))  # lanes.clip, inline
+        else:
+            tau = (clip(ops, u1, -l1, l1), clip(ops, u2, -l2, l2))
         try:
-            q, dq = self._dynamics.step(*self.q, *self.dq, *tau, ns_to_s(self.t_ns), ns_to_s(self.dt_ns), self.sim.substeps)
+            q, dq = self._dynamics.step(*self.q, *self.dq, *tau, t, self._dt, sim.substeps)
         except (ValueError, OverflowError):  # on floats, math.sin of an RK4 stage that overflowed to inf raises
             q, dq = (math.nan, math.nan), (math.nan, math.nan)
-        if ops is SCALAR and not all(map(math.isfinite, q + dq)):
-            raise PlantDiverged(f"the plant diverged in the step from t = {ns_to_s(self.t_ns):.6f} s under tau = {list(tau)}", ns_to_s(self.t_ns))
+        if scalar and not (isfinite(q[0]) and isfinite(q[1]) and isfinite(dq[0]) and isfinite(dq[1])):
+            raise PlantDiverged(f"the plant diverged in the step from t = {t:.6f} s under tau = {list(tau)}", t)
         g = self.limits
         if g is not None:
             lq, lv, lt = g.max_joint_position, g.max_joint_velocity, g.max_joint_torque
             if abs(q[0]) > lq or abs(q[1]) > lq or abs(dq[0]) > lv or abs(dq[1]) > lv or abs(tau[0]) > lt or abs(tau[1]) > lt:
                 checks = (("|q|", q, "max_joint_position", "rad"), ("|dq|", dq, "max_joint_velocity", "rad/s"), ("|tau|", tau, "max_joint_torque", "N m"))
                 beyond = [f"{name} = {max(map(abs, v)):.6g} {unit} > {key} = {getattr(g, key):g}" for name, v, key, unit in checks if max(map(abs, v)) > getattr(g, key)]
-                raise OutOfRange(f"the arm left the controllers' input range in the step from t = {ns_to_s(self.t_ns):.6f} s: {', '.join(beyond)}", ns_to_s(self.t_ns))
+                raise OutOfRange(f"the arm left the controllers' input range in the step from t = {t:.6f} s: {', '.join(beyond)}", t)
         self.q, self.dq = q, dq
         self.tau = tau
         self.k += 1

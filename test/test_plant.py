@@ -356,10 +356,11 @@ def test_vector_dynamics_steps_each_lane_as_its_own_plant():
     assert np.ptp(q[0]) > 1e-3
 
 
-def test_measure_reads_tool_position_and_wall_wrench():
+@pytest.mark.parametrize("name", DYNAMICS_PLANTS)
+def test_measure_reads_tool_position_and_wall_wrench(name):
     """measure() gives r = FK(q) and the wall wrench at r with velocity J dq, as pairs of floats."""
-    plant = DYNAMICS_PLANTS["linear_friction_gravity"]
-    for q, dq in near_wall_states(plant.arm, 6, _drng):
+    plant = DYNAMICS_PLANTS[name]
+    for q, dq in near_wall_states(plant.arm, 8, _drng):
         r, f = measure(plant, *q.tolist(), *dq.tolist())
         assert all(isinstance(v, float) for v in r + f)
         dr = jacobian(plant.arm, q) @ dq
