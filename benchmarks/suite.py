@@ -5,8 +5,10 @@ replaces the README's benchmark block. Nothing here asserts a time: the machines
 so each figure comes with the floor or reference measured beside it.
 
 1. offline engine: the paper scenarios (10 s) as a multiple of real time; one step against one
-   Python float multiply-add (the interpreter's own unit of cost). A JointState built and
-   published, and taken, as CDR bytes (messages.py) against as an rclpy message object.
+   Python float multiply-add (the interpreter's own unit of cost), in time and in instructions
+   counted by callgrind (benchmarks/instructions.py), which the host's speed does not move. A
+   JointState built and published, and taken, as CDR bytes (messages.py) against as an rclpy
+   message object.
 2. batched engine: N runs of the paper RBFLN-HJI scenario with varied plants, over every core; a
    step of the batches against one numpy call at the batch's width.
 3. lockstep over DDS, one process per node, with the recorder: steps/s, and the zero-compute
@@ -46,7 +48,8 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import check_groups, last_error
 
-import callbacks  # benchmarks/callbacks.py and flood.py: this script's directory is on the path
+import callbacks  # benchmarks/callbacks.py, flood.py and instructions.py: this script's directory is on the path
+import instructions
 from flood import cpu_s
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -400,6 +403,13 @@ def table(r: dict) -> str:
         lines.append(f"| offline engine, {row['scenario']} ({row['duration_s']:g} s) | {row['wall_s']:.3f} s, {row['step_us']:.1f} µs/step | real time | "
                      f"{row['x_real_time']:.1f}× | ≥ 50× |")
         lines.append(f"| offline step, {row['scenario']} | {row['step_us']:.1f} µs | one float `a*b+c` | {row['step_in_float_ops']:.0f} | |")
+        ic = r["instructions"]
+        if ic["available"]:
+            n = ic["scenarios"][row["scenario"]]
+            lines.append(f"| offline step, {row['scenario']}, instructions (callgrind, {n['duration_s']:g} s run) | {n['instructions_per_step'] / 1e3:.1f}k | "
+                         f"one float `a*b+c`: {ic['float_op']:.0f} | {n['step_in_float_ops']:.0f} | |")
+        else:
+            lines.append(f"| offline step, {row['scenario']}, instructions | valgrind not found | | | |")
         parts = row["parts_us"]
         lines.append(f"| offline step by part, {row['scenario']} | " + largest_first({PARTS[n]: v for n, v in parts.items()}, ".1f")
                      + f" µs | the step, {row['step_us']:.1f} µs | {sum(parts.values()) / row['step_us']:.2f} | |")
@@ -481,6 +491,7 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(tmp_name)
         steps = [
             ("offline", lambda: offline(1 if args.quick else 3)),
+            ("instructions", lambda: instructions.measure([PAPER, PD], 2.0 if args.quick else None)),
             ("messages", message_costs),
             ("batched", lambda: batched(200 if args.quick else 1000)),
             ("graph", lambda: graph(tmp, duration)),

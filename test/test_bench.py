@@ -1,4 +1,5 @@
-"""benchmarks/suite.py's step by segment, on a bag whose publish times are known; benchmarks/latency.py's loop."""
+"""benchmarks/suite.py's step by segment, on a bag whose publish times are known; benchmarks/latency.py's loop;
+benchmarks/instructions.py's count."""
 from __future__ import annotations
 
 import sys
@@ -10,6 +11,7 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagWriter
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import instructions  # noqa: E402
 import latency  # noqa: E402
 import suite  # noqa: E402
 
@@ -75,3 +77,10 @@ def test_latency_loop_without_lateness_is_the_offline_engine():
     assert latency.outcome(scenario, latency.stalled(0, 0, None)) == f"settles, f = {final:.3f} N"
     late = latency.delayed(1)
     assert [late(k, (float(k), 0.0), None) for k in range(3)] == [(0.0, 0.0), (0.0, 0.0), (1.0, 0.0)]
+
+
+def test_instruction_count_is_the_same_every_time_and_grows_with_the_work():
+    """callgrind's count of a loop of float ops: equal in two runs, more for more ops, a few hundred an op."""
+    none, first, second = (instructions.instructions("float", n) for n in (0, 50_000, 50_000))
+    assert first == second
+    assert 50 < (first - none) / 50_000 < 5000
