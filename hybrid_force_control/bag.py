@@ -303,10 +303,14 @@ class BagWriter:
     readable bag of what was written.
     """
 
-    def __init__(self, path: str | os.PathLike[str], chunk_size: int = 1024 * 1024) -> None:
+    def __init__(self, path: str | os.PathLike[str], chunk_size: int = 1024 * 1024, chunked: bool = True) -> None:
         """Create directory path (its parents too); BagExistsError if it exists.
 
         chunk_size : bytes of messages per zstd-compressed chunk.
+        chunked    : False writes every message straight into the data section, uncompressed
+                     (rosbag2's `fastwrite` preset): no chunk is compressed and written in one go
+                     mid-recording, at the cost of a file about 2.6 times larger whose readers
+                     read it whole (mcap's reader sorts an unchunked file's messages in memory).
         """
         self.path = Path(path)
         try:
@@ -321,7 +325,7 @@ class BagWriter:
         self._end_ns = 0
         self._closed = False
         self._file: BinaryIO = open(self.file_path, "wb")
-        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD, use_chunking=chunked)
         self._mcap.start(profile="ros2", library=LIBRARY)
 
     @property

@@ -181,7 +181,11 @@ def run_composed(
     loop = run_overrides(overrides, mode, extra_subscribers=int(bag is not None))
     args = {name: node_arguments(name, config, loop[name]) for name in LOOP_NODES}  # the sim last
     if bag is not None:
-        args = {"mcap_recorder": node_arguments("mcap_recorder", config, [*overrides.get("mcap_recorder", []), f"bag_path:={bag}"]), **args}
+        # In real time the recorder writes rosbag2's fastwrite preset unless told otherwise: on the
+        # loop's thread, each close of a 1 MiB zstd chunk (11-16 ms) was a missed deadline.
+        preset = ["storage_preset_profile:=fastwrite"] if mode == "realtime" else []
+        recorder_args = [*preset, *overrides.get("mcap_recorder", []), f"bag_path:={bag}"]
+        args = {"mcap_recorder": node_arguments("mcap_recorder", config, recorder_args), **args}
     classes = _node_classes(executor, mode)
     result = ComposedRun(bag=bag, logs=logs, executor=executor)
 

@@ -34,6 +34,9 @@ class RecorderConfig:
     topics: tuple = param((), "topics to record; empty records every topic, like `ros2 bag record -a`", read_only=True)
     discovery_period: float = param(0.1, "how often to look for new topics, s", 0.001, 60.0, read_only=True)
     queue_depth: int = param(10000, "subscription queue depth (reliable, keep-last)", 1, 10**7, read_only=True)
+    storage_preset_profile: str = param("default", "MCAP writer: default, zstd-compressed chunks of 1 MiB; fastwrite, rosbag2's preset of that name: "
+                                        "messages straight into the file, no chunk to compress mid-run (`hfc run --composed`'s choice in real time)",
+                                        choices=("default", "fastwrite"), read_only=True)
 
 
 @dataclass(frozen=True)

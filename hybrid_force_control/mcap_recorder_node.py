@@ -69,7 +69,7 @@ class McapRecorder(Node):
         if not bag_path:
             raise ConfigError("parameter bag_path is required: --ros-args -p bag_path:=PATH")
         self.only_topics = frozenset(topics)
-        self.writer = BagWriter(bag_path)
+        self.writer = BagWriter(bag_path, chunked=config.storage_preset_profile != "fastwrite")
         self.lost: dict[str, int] = {}  # messages the middleware reported lost, per topic
         self._recorded: dict[str, Subscription] = {}
         self._ignored: set[str] = set()  # topics already warned about

@@ -131,6 +131,28 @@ def test_topic_filter_and_single_file(bag: Path) -> None:
     assert [decode(r) for r in records] == [wrench(k) for k in range(N)]
 
 
+def test_unchunked_bag_reads_as_the_chunked_one(bag: Path, tmp_path: Path) -> None:
+    """BagWriter(chunked=False), rosbag2's fastwrite layout: no chunk in the file, and the same
+    messages for BagReader and for mcap_ros2 as the chunked bag of the same writes."""
+    path = tmp_path / "fast"
+    with BagWriter(path, chunked=False) as writer:
+        for log, pub, topic, msg in reversed(expected_records()):
+            writer.write_message(topic, msg, log, pub)
+    with open(path / "fast_0.mcap", "rb") as f:
+        summary = make_reader(f, validate_crcs=True).get_summary()
+    assert not summary.chunk_indexes and summary.statistics.message_count == 3 * N
+    def read(reader: BagReader, topics=None) -> list:  # decoded: CDR's padding bytes are not the message's
+        return [(r.topic, r.log_time_ns, r.publish_time_ns, r.sequence, decode(r)) for r in reader.messages(topics)]
+
+    with BagReader(bag) as chunked, BagReader(path) as unchunked:
+        assert read(unchunked) == read(chunked)
+        assert read(unchunked, "/wrench") == read(chunked, "/wrench")
+    messages = list(read_ros2_messages(str(path / "fast_0.mcap")))
+    assert [(m.channel.topic, m.log_time_ns) for m in messages] == [(topic, log) for log, _, topic, _ in expected_records()]
+    for m, (_, _, topic, msg) in zip(messages, expected_records()):
+        assert_same_fields(msg, m.ros_msg, topic)
+
+
 def test_independent_reader_mcap_ros2(bag: Path) -> None:
     """mcap_ros2 decodes every message from the schema text alone, with the same values."""
     messages = list(read_ros2_messages(str(bag / "run1_0.mcap")))

@@ -9,13 +9,14 @@ import json
 
 import pytest
 import yaml
+from mcap.reader import make_reader
 
 from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagReader, decode
 from hybrid_force_control.composed import EXECUTORS, LOG_FILE
 from hybrid_force_control.config import read_parameter_file
 from rosutil import SIGINT_HOLD, SIGINT_RUN_S, interrupt_run
-from test_graph import GRAPH_TOPICS, HFC, PAPER, by_topic, count_of, hfc
+from test_graph import GRAPH_TOPICS, HFC, PAPER, REALTIME_SOFT, by_topic, count_of, hfc
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
 
@@ -65,6 +66,19 @@ def test_composed_lockstep_bag_equals_offline_bag(tmp_path, offline, executor):
     for node in ("sim_node", "mcap_recorder"):
         assert f"[{node}]" in log
     assert "run complete: 1000 steps" in log
+
+
+def test_composed_realtime_records_without_chunks_unless_told_otherwise(tmp_path):
+    """In real time the recorder shares the loop's thread and writes rosbag2's fastwrite layout (no
+    chunk to close mid-run); the bag reads like any other, and a --set of the preset is obeyed."""
+    for preset, chunked in ((None, False), ("default", True)):
+        bag = tmp_path / f"rt_{preset}"
+        extra = ["--set", f"mcap_recorder.storage_preset_profile={preset}"] if preset else []
+        r = hfc("run", str(PAPER["pd"]), "--composed", "--mode", "realtime", "--duration", "0.5", "--bag", str(bag), *REALTIME_SOFT, *extra)
+        assert r.returncode == 0, r.stderr
+        with open(next(bag.glob("*.mcap")), "rb") as f:
+            assert bool(make_reader(f).get_summary().chunk_indexes) is chunked, preset
+        assert [m.stamp_ns(s) for s in by_topic(bag)[m.TOPIC_JOINT_STATES]] == [k * 10_000_000 for k in range(50)]
 
 
 def test_composed_without_a_bag_runs_no_recorder():

@@ -210,6 +210,13 @@ def test_graph_run_stops_where_the_state_leaves_the_guards_range(tmp_path):
     assert [tuple(x.position) for x in states] == [tuple(q) for q in ref.q.tolist()]
 
 
+# A real-time loop tolerant of late commands: dt = 10 ms, soft gains, at rest on the path with
+# f = f_d; a long command timeout keeps the watchdog out of it, so every applied torque is a command.
+REALTIME_SOFT = [a for s in ("sim_node.dt=0.01", "sim_node.command_timeout=2.0", "sim_node.start_y=0.5", "sim_node.start_x=1.6667",
+                             "position_controller.kp=[200.0, 200.0]", "position_controller.kv=[30.0, 30.0]", "force_controller.pd_p=5.0",
+                             "force_controller.pd_d=0.5") for a in ("--set", s)]
+
+
 def test_realtime_mode_runs_on_the_wall_clock(tmp_path):
     """Real time: the sim steps on its timer under the latest command (zero-order hold) and reports misses and age.
 
@@ -218,10 +225,7 @@ def test_realtime_mode_runs_on_the_wall_clock(tmp_path):
     late commands are on this machine is a benchmark's business (README, "Real-time mode").
     """
     bag = tmp_path / "rt"
-    # A long command timeout keeps the watchdog out of it, so every applied torque is a command.
-    soft = ["sim_node.dt=0.01", "sim_node.command_timeout=2.0", "sim_node.start_y=0.5", "sim_node.start_x=1.6667", "position_controller.kp=[200.0, 200.0]",
-            "position_controller.kv=[30.0, 30.0]", "force_controller.pd_p=5.0", "force_controller.pd_d=0.5"]
-    r = hfc("run", str(PAPER["pd"]), "--bag", str(bag), "--mode", "realtime", "--duration", "2.0", "--json", *(a for s in soft for a in ("--set", s)))
+    r = hfc("run", str(PAPER["pd"]), "--bag", str(bag), "--mode", "realtime", "--duration", "2.0", "--json", *REALTIME_SOFT)
     assert r.returncode == 0, r.stderr
     log = (tmp_path / "rt.logs" / "sim_node.log").read_text()
     assert "realtime run of 2.0 s at dt = 0.01 s" in log and "deadline misses:" in log and "command age p50" in log
