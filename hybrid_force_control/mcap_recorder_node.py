@@ -15,9 +15,10 @@ everything queued. The SingleThreadedExecutor rebuilds its wait set of every ent
 for each wake-up; woken once per message, as it is when it keeps up, the recorder used more
 CPU than any node of a 5-process lockstep graph on a 2-core machine. Since log_time comes from
 the middleware, waiting changes no time in the bag; the topics' queues (queue_depth) hold the
-batch.
+batch. storage_preset_profile fastwrite (rosbag2's preset) writes no chunks: nothing is
+compressed mid-recording, for a recorder that shares a real-time loop's thread.
 
-    mcap_recorder --ros-args -p bag_path:=bags/run1 [-p "topics:=[/joint_states]"]
+    mcap_recorder --ros-args -p bag_path:=bags/run1 [-p "topics:=[/joint_states]"] [-p storage_preset_profile:=fastwrite]
 """
 from __future__ import annotations
 
