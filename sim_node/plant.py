@@ -125,14 +125,14 @@ def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
         # tool and Jacobian (arm.kinematics)
         a, b = l1 * c1, l2 * c12
         c, d = l1 * s1, l2 * s12
-        x, j00, j01 = a + b, -c - d, -d
+        x = a + b
         dy = x * dq1 + b * dq2
         # wall (contact_wrench); a frictionless wall's f_y is a zero, signed as the friction term's would be
         pen = x - wall_x
         if linear:
             fx = k_e * pen
-        else:
-            fx = where(pen > 0.0, maximum(k_e * pen + b_e * (j00 * dq1 + j01 * dq2), 0.0), 0.0 * pen)
+        else:  # the damping takes dx = J00 dq1 + J01 dq2, J00 = -c - d, J01 = -d
+            fx = where(pen > 0.0, maximum(k_e * pen + b_e * ((-c - d) * dq1 + (-d) * dq2), 0.0), 0.0 * pen)
         fy = mu * maximum(fx, 0.0) * tanh(dy / v_f) if friction else 0.0 * dy
         return (x, c + d), (fx, fy)
 

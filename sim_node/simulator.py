@@ -146,14 +146,11 @@ class Simulator:
         """
         ops, sim = self.ops, self.sim
         (u1, u2), (l1, l2) = tau, sim.torque_limit
-        t = ns_to_s(self.k * self.dt_ns)
+        t = ns_to_s(self.t_ns)
         scalar = ops is SCALAR
-        if scalar:
-            if not (isfinite(u1) and isfinite(u2)):
-                raise PlantDiverged(f"refusing to integrate a non-finite torque {[float(u1), float(u2)]}", t)
-            tau = (-l1 if u1 < -l1 else (l1 if u1 > l1 else u1), -l2 if u2 < -l2 else (l2 if u2 > l2 else u2))  # lanes.clip, inline
-        else:
-            tau = (clip(ops, u1, -l1, l1), clip(ops, u2, -l2, l2))
+        if scalar and not (isfinite(u1) and isfinite(u2)):
+            raise PlantDiverged(f"refusing to integrate a non-finite torque {[float(u1), float(u2)]}", t)
+        tau = (clip(ops, u1, -l1, l1), clip(ops, u2, -l2, l2))
         try:
             q, dq = self._dynamics.step(*self.q, *self.dq, *tau, t, self._dt, sim.substeps)
         except (ValueError, OverflowError):  # on floats, math.sin of an RK4 stage that overflowed to inf raises

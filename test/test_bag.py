@@ -141,6 +141,7 @@ def test_unchunked_bag_reads_as_the_chunked_one(bag: Path, tmp_path: Path) -> No
     with open(path / "fast_0.mcap", "rb") as f:
         summary = make_reader(f, validate_crcs=True).get_summary()
     assert not summary.chunk_indexes and summary.statistics.message_count == 3 * N
+
     def read(reader: BagReader, topics=None) -> list:  # decoded: CDR's padding bytes are not the message's
         return [(r.topic, r.log_time_ns, r.publish_time_ns, r.sequence, decode(r)) for r in reader.messages(topics)]
 
