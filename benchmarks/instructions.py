@@ -4,8 +4,9 @@
 
 Wall time on this shared machine moves by a third from one run to the next; the number of
 instructions a step executes does not: with the hash seed fixed, callgrind counts the same total
-every time, whatever else the machine is doing (without it, runs differ by about 0.05 %), so a
-change of the step functions shows in it at once. Each count is a run of
+every time from the same environment, whatever else the machine is doing (without the seed, runs
+differ by about 0.05 %; other environment variables moved it by 1 %), so a change of the step
+functions, counted from one shell, shows in it at once. Each count is a run of
 the scenario less a run of one step, each in a process of its own, so start-up and imports
 cancel. The reference is one float `a*b+c` in a timeit loop, counted the same way: the step's
 instructions over its instructions are the step in units of the interpreter's own cheapest work.
