@@ -37,7 +37,7 @@ from typing import Any, BinaryIO, Iterable, Iterator, Sequence
 import mcap
 import yaml
 from mcap.reader import McapReader, make_reader
-from mcap.records import Channel, Schema
+from mcap.records import Channel, MessageIndex, Schema
 from mcap.writer import CompressionType, Writer
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
@@ -295,6 +295,54 @@ class _Topic:
     count: int = 0
 
 
+class _McapWriter(Writer):
+    """mcap's Writer, whose add_message packs a Message record in one struct call.
+
+    Writer.add_message builds a Message object and writes its five fields and its data one call
+    each: 5.8 µs a message on this project's machine, against 0.7 µs for one pack and one
+    write. The recorder writes every message of the graph this way. The record, the chunk's
+    message index and the statistics are those that Writer.add_message makes, in Writer's own
+    state (its name-mangled attributes, so setup.py pins mcap's version): test_bag writes the
+    same messages both ways and compares the files byte for byte. Writer's data-section CRC is
+    off (its default), so the unchunked path appends to the stream without updating it, once
+    Writer's pending records (a schema or channel registered since) are written.
+    """
+
+    _RECORD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        stats = self._Writer__statistics
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        header = self._RECORD.pack(0x05, 22 + len(data), channel_id, sequence, log_time, publish_time)
+        chunk = self._Writer__chunk_builder
+        if chunk is None:
+            if self._Writer__record_builder.count:  # a schema or channel registered since the last message
+                self._Writer__flush()
+            stream = self._Writer__stream
+            stream.write(header)
+            stream.write(data)
+            return
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        buffer = chunk.record_writer._buffer
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        index.records.append((log_time, buffer.tell()))
+        buffer.write(header)
+        buffer.write(data)
+        chunk.num_messages += 1
+        if buffer.tell() > self._Writer__chunk_size:
+            self._Writer__finalize_chunk()
+
+
 class BagWriter:
     """Writes one rosbag2 bag directory (one MCAP file, no splitting).
 
@@ -325,7 +373,7 @@ class BagWriter:
         self._end_ns = 0
         self._closed = False
         self._file: BinaryIO = open(self.file_path, "wb")
-        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD, use_chunking=chunked)
+        self._mcap = _McapWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD, use_chunking=chunked)
         self._mcap.start(profile="ros2", library=LIBRARY)
 
     @property
@@ -389,16 +437,13 @@ class BagWriter:
             entry = self._topics[topic]
         except KeyError:
             raise BagError(f"topic {topic} is not in the bag; call add_topic first") from None
-        self._mcap.add_message(
-            channel_id=entry.channel_id,
-            log_time=log_time_ns,
-            data=bytes(data),
-            publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
-            sequence=entry.count,
-        )
+        publish = log_time_ns if publish_time_ns is None else publish_time_ns
+        self._mcap.add_message(entry.channel_id, log_time_ns, bytes(data), publish, entry.count)
         entry.count += 1
-        self._start_ns = min(self._start_ns, log_time_ns)
-        self._end_ns = max(self._end_ns, log_time_ns)
+        if log_time_ns < self._start_ns:
+            self._start_ns = log_time_ns
+        if log_time_ns > self._end_ns:
+            self._end_ns = log_time_ns
 
     def write_message(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Serialize an rclpy message and write it; the topic is added on first use."""

@@ -155,23 +155,23 @@ def take_waiting(node: Node) -> dict[str, int]:
     own event for a message taken here then finds the subscription empty and does nothing.
     The SingleThreadedExecutor also rebuilds its wait set for every message it hands out, so a
     node that takes many messages (the recorder) calls this after each wake-up to take its
-    backlog in one go.
+    backlog in one go. Each subscription's backlog is taken first, then handed to its callback
+    message by message, in order.
     """
     taken: dict[str, int] = {}
     for sub in list(node.subscriptions):
-        n = 0
-        while True:
-            with sub.handle:
-                msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
-            if msg_info is None:
-                break
-            if sub._callback_type is Subscription.CallbackType.MessageOnly:
-                sub.callback(msg_info[0])
-            else:
-                sub.callback(*msg_info)
-            n += 1
-        if n:
-            taken[sub.topic_name] = n
+        with sub.handle:  # each subscription's backlog in one go, then its callbacks
+            backlog = list(iter(functools.partial(sub.handle.take_message, sub.msg_type, sub.raw), None))
+        if not backlog:
+            continue
+        callback = sub.callback
+        if sub._callback_type is Subscription.CallbackType.MessageOnly:
+            for msg, _ in backlog:
+                callback(msg)
+        else:
+            for msg, info in backlog:
+                callback(msg, info)
+        taken[sub.topic_name] = len(backlog)
     return taken
 
 

@@ -154,6 +154,31 @@ def test_unchunked_bag_reads_as_the_chunked_one(bag: Path, tmp_path: Path) -> No
         assert_same_fields(msg, m.ros_msg, topic)
 
 
+@pytest.mark.parametrize("chunked", [True, False], ids=["chunked", "unchunked"])
+def test_fast_add_message_writes_mcaps_own_bytes(chunked: bool) -> None:
+    """BagWriter's Writer packs each Message record itself: the file is byte for byte the one that
+    mcap's own Writer.add_message writes, over several chunks, two channels and log times out of
+    order (the statistics' and chunks' start and end times, the message indexes)."""
+    import io
+
+    from hybrid_force_control.bag import _McapWriter
+
+    def write(cls: type) -> bytes:
+        out = io.BytesIO()
+        w = cls(out, chunk_size=300, use_chunking=chunked)
+        w.start(profile="ros2", library="test")
+        schema = w.register_schema(name="s", encoding="ros2msg", data=b"float64 x")
+        channels = [w.register_channel(topic=f"/t{i}", message_encoding="cdr", schema_id=schema) for i in range(2)]
+        for i, log in enumerate([50, 20, 90, 10, 70, 70, 30, 200, 5, 60]):
+            w.add_message(channel_id=channels[i % 3 % 2], log_time=T0 + log, data=bytes(range(i * 7)), publish_time=T0 - i, sequence=i)
+        w.finish()
+        return out.getvalue()
+
+    ours, theirs = write(_McapWriter), write(Writer)
+    assert ours == theirs
+    assert make_reader(io.BytesIO(ours), validate_crcs=True).get_summary().statistics.chunk_count == (3 if chunked else 0)
+
+
 def test_independent_reader_mcap_ros2(bag: Path) -> None:
     """mcap_ros2 decodes every message from the schema text alone, with the same values."""
     messages = list(read_ros2_messages(str(bag / "run1_0.mcap")))
