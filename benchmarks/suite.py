@@ -47,6 +47,7 @@ import numpy as np
 from hybrid_force_control import messages as m
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import check_groups, last_error
+from hybrid_force_control.timebase import PacingParams
 
 import callbacks  # benchmarks/callbacks.py, flood.py and instructions.py: this script's directory is on the path
 import instructions
@@ -349,7 +350,22 @@ def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
 
 def sleep_floor(seconds: float, dt: float = 1e-3) -> dict:
     """A loop without ROS that sleeps to each deadline of a dt period, counted as the sim counts
-    its real-time periods: a miss is an interval over 1.5 dt, jitter is |interval - dt|."""
+    its real-time periods: a miss is an interval over 1.5 dt, jitter is |interval - dt|. It runs
+    under SCHED_FIFO at the loop nodes' default thread_priority, as the stack's real-time runs do,
+    where the machine allows it (the result says which)."""
+    priority = PacingParams().thread_priority
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        scheduler = f"SCHED_FIFO {priority}"
+    except OSError:
+        scheduler = "default scheduler"
+    try:
+        return {**_sleep_loop(seconds, dt), "scheduler": scheduler}
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def _sleep_loop(seconds: float, dt: float) -> dict:
     intervals = []
     last = start = time.monotonic()
     for k in range(1, int(round(seconds / dt)) + 1):
@@ -464,7 +480,7 @@ def table(r: dict) -> str:
             why = rt["note"].replace("|", "\\|")
             lines.append(f"| {label} | did not complete: {why} | | | p99 jitter < 0.5 ms |")
     sf = r["sleep_floor"]
-    lines.append(f"| 1 kHz sleep loop without ROS (the machine's real-time floor) | jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in sf['jitter_ms'])} ms "
+    lines.append(f"| 1 kHz sleep loop without ROS, {sf['scheduler']} (the machine's real-time floor) | jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in sf['jitter_ms'])} ms "
                  f"| misses | {sf['miss_pct']:.2f} % | |")
     rec = r["recorder"]
     need = max(row["steps_per_s"] for row, _ in layouts) * topics_per_step()

@@ -2,6 +2,7 @@
 how the loop's time is paced."""
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 from hybrid_force_control.params import param
@@ -25,3 +26,43 @@ class PacingParams:
     mode: str = param("lockstep", "lockstep: the sim steps once the command for the step arrives, and every node takes each input message in order; "
                       "realtime: the sim steps on a wall-clock timer under the latest command, and every node takes the newest message of an input only",
                       choices=("lockstep", "realtime"), read_only=True)
+    thread_priority: int = param(50, "realtime only: SCHED_FIFO priority (1-99) of every thread of the node's process, as ros2_control's "
+                                 "controller_manager sets its own (also 50 by default); 0 keeps the default scheduler. Needs CAP_SYS_NICE "
+                                 "or an rtprio limit (README 'Real-time mode')", 0, 99, read_only=True)
+
+
+def set_fifo(priority: int) -> int:
+    """Put every thread of this process under SCHED_FIFO at priority; how many there were.
+
+    OSError (PermissionError without CAP_SYS_NICE or an rtprio limit) if the scheduler refuses.
+    Threads started later inherit the policy of the thread that starts them.
+    """
+    param = os.sched_param(priority)
+    count = 0
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, param)
+        except ProcessLookupError:  # a thread that ended since the listing
+            continue
+        count += 1
+    return count
+
+
+def realtime_priority(node) -> None:
+    """In real time, run node's process under SCHED_FIFO at its thread_priority (PacingParams);
+    its log says what it got, or why not. Lockstep, or priority 0, changes nothing.
+
+    Under the default scheduler the sim's timer waits for the other processes of the graph on a
+    busy machine: with the 2 cores shared by five processes, 3-5 % of 1 kHz periods came late
+    (README "Real-time mode").
+    """
+    pacing = node.params.get(PacingParams)
+    if pacing.mode != "realtime" or pacing.thread_priority == 0:
+        return
+    try:
+        threads = set_fifo(pacing.thread_priority)
+    except OSError as exc:
+        node.get_logger().warn(f"real time: cannot set SCHED_FIFO priority {pacing.thread_priority} ({exc}); "
+                               "the process keeps the default scheduler (README 'Real-time mode')")
+        return
+    node.get_logger().info(f"real time: SCHED_FIFO priority {pacing.thread_priority} for the {threads} threads of this process")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -230,7 +231,10 @@ def test_realtime_mode_runs_on_the_wall_clock(tmp_path):
     log = (tmp_path / "rt.logs" / "sim_node.log").read_text()
     assert "realtime run of 2.0 s at dt = 0.01 s" in log and "deadline misses:" in log and "command age p50" in log
     for node in ("sim_node", "position_controller", "force_controller", "torque_mixer"):  # hfc run --mode reaches every node
-        assert "real time: each input keeps its newest message only" in (tmp_path / "rt.logs" / f"{node}.log").read_text(), node
+        text = (tmp_path / "rt.logs" / f"{node}.log").read_text()
+        assert "real time: each input keeps its newest message only" in text, node
+        # SCHED_FIFO at the default priority, or the reason the machine refused it
+        assert re.search(r"real time: (SCHED_FIFO priority 50 for the \d+ threads|cannot set SCHED_FIFO priority 50 \()", text), node
     msgs = by_topic(bag)
     assert [m.stamp_ns(s) for s in msgs[m.TOPIC_JOINT_STATES]] == [k * 10_000_000 for k in range(200)]
     # Zero-order hold: each state's effort is one of the commands the mixer sent, or zero before the first.

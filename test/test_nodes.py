@@ -97,8 +97,12 @@ BURST = 300  # states published back to back, faster than a node answers them
 
 
 def burst_answers(mode: str) -> list[int]:
-    """The stamps the position controller, in pacing `mode`, answers of BURST states sent at once."""
-    with processes(start("position_controller", PAPER, f"mode:={mode}")), probe() as p:
+    """The stamps the position controller, in pacing `mode`, answers of BURST states sent at once.
+
+    It runs under the default scheduler (thread_priority 0), as this test's publisher does: under
+    SCHED_FIFO it preempts the publisher and takes each state as it comes, and does not fall behind.
+    """
+    with processes(start("position_controller", PAPER, f"mode:={mode}", "thread_priority:=0")), probe() as p:
         js = p.node.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS)
         tau = Inbox(p.node, JointState, m.TOPIC_TAU_P)
         wait_matched(p, [js], [tau], settle=QUIET)
