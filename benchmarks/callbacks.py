@@ -120,7 +120,12 @@ def measure(config: Path, duration: float) -> dict:
         steps = round(duration / load_scenario(config).sim.dt)
         nodes = {}
         for name in NODES:
-            s = json.loads((prefix / f"{name}.json").read_text())
+            timing = prefix / f"{name}.json"
+            if not timing.exists():  # written at the node's exit: it did not exit normally
+                log = tmp / "bag.logs" / f"{name}.log"
+                tail = log.read_text(errors="replace").strip().splitlines()[-3:] if log.exists() else ["no log"]
+                raise RuntimeError(f"{name} wrote no timings (it did not exit normally); its log ends: " + " / ".join(tail))
+            s = json.loads(timing.read_text())
             nodes[name] = {"callbacks_per_step": s["callbacks"] / steps, "python_us": 1e6 * s["python_s"] / steps,
                            "publish_us": 1e6 * s["publish_s"] / steps, "publishes_per_step": s["publishes"] / steps}
     return {"steps": steps, "nodes": nodes, "warm_position_callback_us": warm_position_callback_us()}

@@ -41,6 +41,7 @@ import tempfile
 import time
 import timeit
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -495,6 +496,27 @@ def table(r: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def run_stages(steps: list[tuple[str, Callable[[], dict]]], r: dict) -> list[str]:
+    """Run each (name, benchmark) into r[name], with progress on stderr; the names that failed.
+
+    A benchmark that raises gets r[name] = {"error": ...}, and the others still run: what they
+    measured is kept.
+    """
+    failed = []
+    for i, (name, fn) in enumerate(steps, 1):
+        print(f"[{i}/{len(steps)}] {name} ...", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        try:
+            r[name] = fn()
+        except Exception as exc:
+            r[name] = {"error": f"{type(exc).__name__}: {exc}"}
+            failed.append(name)
+            print(f"[{i}/{len(steps)}] {name} failed: {r[name]['error']}", file=sys.stderr, flush=True)
+            continue
+        print(f"[{i}/{len(steps)}] {name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    return failed
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter runs (2 s graph runs, 200 batched runs)")
@@ -519,13 +541,13 @@ def main(argv: list[str] | None = None) -> int:
             ("sleep_floor", lambda: sleep_floor(min(duration, 5.0))),
             ("recorder", lambda: recorder(tmp, [10000, 20000, 30000, 40000, 50000, 60000], 2.0)),
         ]
-        for i, (name, fn) in enumerate(steps, 1):
-            print(f"[{i}/{len(steps)}] {name} ...", file=sys.stderr, flush=True)
-            t0 = time.perf_counter()
-            r[name] = fn()
-            print(f"[{i}/{len(steps)}] {name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+        failed = run_stages(steps, r)
     r["load_end"] = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     (ROOT / "benchmarks" / "results.json").write_text(json.dumps(r, indent=2) + "\n")
+    if failed:
+        print(f"failed: {', '.join(failed)}; the README's table is left as it was, this run's figures are in benchmarks/results.json",
+              file=sys.stderr)
+        return 1
     text = table(r)
     print(text)
     if args.update_readme:

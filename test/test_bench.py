@@ -1,5 +1,5 @@
 """benchmarks/suite.py's step by segment, on a bag whose publish times are known; benchmarks/latency.py's loop;
-benchmarks/instructions.py's count."""
+benchmarks/instructions.py's count; a failing benchmark in the suite."""
 from __future__ import annotations
 
 import sys
@@ -84,3 +84,15 @@ def test_instruction_count_is_the_same_every_time_and_grows_with_the_work():
     none, first, second = (instructions.instructions("float", n) for n in (0, 50_000, 50_000))
     assert first == second
     assert 50 < (first - none) / 50_000 < 5000
+
+
+def test_a_failing_benchmark_is_recorded_and_the_others_still_run(capsys):
+    """make bench: a benchmark that raises leaves its error in the results, and the next one runs."""
+    def broken() -> dict:
+        raise RuntimeError("torque_mixer wrote no timings")
+
+    r: dict = {}
+    failed = suite.run_stages([("first", lambda: {"x": 1}), ("callbacks", broken), ("last", lambda: {"y": 2})], r)
+    assert failed == ["callbacks"]
+    assert r == {"first": {"x": 1}, "callbacks": {"error": "RuntimeError: torque_mixer wrote no timings"}, "last": {"y": 2}}
+    assert "[2/3] callbacks failed: RuntimeError: torque_mixer wrote no timings" in capsys.readouterr().err
