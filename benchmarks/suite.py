@@ -341,11 +341,13 @@ def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
     m = re.search(r"deadline misses: (\d+) of (\d+) periods; command age p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms; "
                   r"cycle jitter p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms", text)
     diverged = "diverged" in text
+    fifo = re.search(r"real time: SCHED_FIFO priority (\d+)", text)  # the sim's line (timebase.realtime_priority)
+    scheduler = f"SCHED_FIFO {fifo[1]}" if fifo else "default scheduler"
     if not m:
         why = last_error(log).removeprefix(": ")  # the sim's reason, as hfc run gives it
-        return {"completed": False, "diverged": diverged, "note": (why or (text.strip().splitlines() or ["no output"])[-1])[:300]}
+        return {"completed": False, "diverged": diverged, "scheduler": scheduler, "note": (why or (text.strip().splitlines() or ["no output"])[-1])[:300]}
     misses, periods = int(m[1]), int(m[2])
-    return {"completed": True, "diverged": diverged, "periods": periods, "miss_pct": 100.0 * misses / max(periods, 1),
+    return {"completed": True, "diverged": diverged, "scheduler": scheduler, "periods": periods, "miss_pct": 100.0 * misses / max(periods, 1),
             "age_ms": [float(m[3]), float(m[4]), float(m[5])], "jitter_ms": [float(m[6]), float(m[7]), float(m[8])]}
 
 
@@ -473,6 +475,7 @@ def table(r: dict) -> str:
                  f"{mc['publish_object_us'] / mc['publish_bytes_us']:.1f} / {mc['take_object_us'] / mc['take_bytes_us']:.1f} | |")
     for key, label in (("realtime_composed", "real time 1 kHz, composed"), ("realtime_graph", "real time 1 kHz, processes")):
         rt = r[key]
+        label = f"{label}, {rt['scheduler']}"
         if rt["completed"]:
             lines.append(f"| {label} | jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in rt['jitter_ms'])} ms; command age "
                          f"p50/p99 {rt['age_ms'][0]:.0f}/{rt['age_ms'][1]:.0f} ms{'; diverged' if rt['diverged'] else ''} | misses | "
