@@ -341,7 +341,7 @@ def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
     m = re.search(r"deadline misses: (\d+) of (\d+) periods; command age p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms; "
                   r"cycle jitter p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms", text)
     diverged = "diverged" in text
-    fifo = re.search(r"real time: SCHED_FIFO priority (\d+)", text)  # the sim's line (timebase.realtime_priority)
+    fifo = re.search(r"real time: SCHED_FIFO priority (\d+)", text)  # timebase.realtime_priority's line (composed: one per node of the process)
     scheduler = f"SCHED_FIFO {fifo[1]}" if fifo else "default scheduler"
     if not m:
         why = last_error(log).removeprefix(": ")  # the sim's reason, as hfc run gives it
