@@ -34,8 +34,9 @@ class ForceControllerNode(Node):
         self.names = self.params.get(ForceConfig).joint_names
         self.diag = Diagnostics(self)
         self.reset()
-        self.pub = self.create_publisher(JointState, m.TOPIC_TAU_F, m.QOS)
-        self.state_pub = self.create_publisher(JointState, m.TOPIC_FORCE_STATE, m.QOS)
+        out = m.output_qos(self)
+        self.pub = self.create_publisher(JointState, m.TOPIC_TAU_F, out)
+        self.state_pub = self.create_publisher(JointState, m.TOPIC_FORCE_STATE, out)
         qos = m.input_qos(self)
         realtime_priority(self)
         for i, kind in enumerate((JointState, WrenchStamped)):

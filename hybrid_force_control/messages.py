@@ -47,13 +47,35 @@ QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=Relia
 NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
+# The outputs of the loop's nodes in real time. A reliable writer keeps every sample it sent until
+# each reader has acknowledged it, to resend it on request. Readers acknowledge hundreds of samples
+# at once, and Fast DDS then removes each of them from the writer's history under the lock that
+# publish() takes: with QOS's depth of 10000, a publish() of the sim waited 1-3 ms behind that
+# several times a second, and those waits were its missed periods (README "Real-time mode").
+# KEEP_LAST 100 bounds the work of one acknowledgement; the price is that a reader that lost more
+# than the last 100 samples (100 ms at 1 kHz) of a topic cannot have them resent.
+OUTPUT_QOS_REALTIME = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def realtime(node) -> bool:
+    """Whether `node`, a node of the loop (its `params` declare timebase.PacingParams), runs in real time."""
+    return node.params.get(PacingParams).mode == "realtime"
+
+
 def input_qos(node) -> QoSProfile:
-    """The QoS `node`, a node of the loop (its `params` declare timebase.PacingParams), subscribes
-    its inputs with in its pacing mode; in real time its log says so."""
-    if node.params.get(PacingParams).mode != "realtime":
+    """The QoS `node` subscribes its inputs with in its pacing mode; in real time its log says so."""
+    if not realtime(node):
         return QOS
     node.get_logger().info("real time: each input keeps its newest message only")
     return NEWEST_QOS
+
+
+def output_qos(node) -> QoSProfile:
+    """The QoS `node` publishes its outputs with in its pacing mode; in real time its log says so."""
+    if not realtime(node):
+        return QOS
+    node.get_logger().info(f"real time: each output keeps its last {OUTPUT_QOS_REALTIME.depth} messages for resending")
+    return OUTPUT_QOS_REALTIME
 
 
 WORLD_FRAME = "world"

@@ -25,7 +25,7 @@ class PositionControllerNode(Node):
         self.names = self.controller.config.joint_names
         self.diag = Diagnostics(self)
         self.reset()
-        self.pub = self.create_publisher(JointState, m.TOPIC_TAU_P, m.QOS)
+        self.pub = self.create_publisher(JointState, m.TOPIC_TAU_P, m.output_qos(self))
         m.subscribe(self, JointState, m.TOPIC_JOINT_STATES, self.on_state, m.input_qos(self))
         realtime_priority(self)
         self._reset_handle = on_clock_reset(self, self.on_new_run)

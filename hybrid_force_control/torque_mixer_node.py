@@ -38,7 +38,7 @@ class TorqueMixerNode(Node):
         self.names = self.params.get(MixerConfig).joint_names
         self.diag = Diagnostics(self)
         self.reset()
-        self.pub = self.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)
+        self.pub = self.create_publisher(JointState, m.TOPIC_COMMAND, m.output_qos(self))
         qos = m.input_qos(self)
         realtime_priority(self)
         for i in range(2):

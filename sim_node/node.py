@@ -72,11 +72,12 @@ class SimNode(Node):
         self.done = Future()
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
         self.diag = Diagnostics(self)
+        out = m.output_qos(self)
         self.pubs = {
-            m.TOPIC_CLOCK: self.create_publisher(Clock, m.TOPIC_CLOCK, m.QOS),
-            m.TOPIC_JOINT_STATES: self.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS),
-            m.TOPIC_WRENCH: self.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS),
-            m.TOPIC_EE_POSE: self.create_publisher(PoseStamped, m.TOPIC_EE_POSE, m.QOS),
+            m.TOPIC_CLOCK: self.create_publisher(Clock, m.TOPIC_CLOCK, out),
+            m.TOPIC_JOINT_STATES: self.create_publisher(JointState, m.TOPIC_JOINT_STATES, out),
+            m.TOPIC_WRENCH: self.create_publisher(WrenchStamped, m.TOPIC_WRENCH, out),
+            m.TOPIC_EE_POSE: self.create_publisher(PoseStamped, m.TOPIC_EE_POSE, out),
         }
         self.command_sub = m.subscribe(self, JointState, m.TOPIC_COMMAND, self.on_command, m.input_qos(self))
         realtime_priority(self)

@@ -3,8 +3,12 @@ including stamp matching, against the core computed in the test process."""
 from __future__ import annotations
 
 import dataclasses
+import json
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
@@ -207,3 +211,33 @@ def test_sim_node_steps_only_on_the_command_for_its_current_stamp():
                 assert list(s.effort) == list(ref.tau)
         p.spin_until(lambda: procs[0].poll() is not None, TIMEOUT, "the sim to exit at the end of the run")
         assert procs[0].returncode == 0
+
+
+QOS_CHILD = r"""
+import json, sys
+from pathlib import Path
+import rclpy
+from hybrid_force_control.container import node_classes
+from hybrid_force_control.graph import LOOP_NODES, node_arguments
+
+config, mode = Path(sys.argv[1]), sys.argv[2]
+rclpy.init()
+depths = {}
+for name in LOOP_NODES:
+    node = node_classes()[name](cli_args=node_arguments(name, config, [f"mode:={mode}", "thread_priority:=0"]))
+    depths.update({pub.topic_name: pub.qos_profile.depth for pub in node.publishers})
+    node.destroy_node()
+rclpy.shutdown()
+print(json.dumps(depths))
+"""
+LOOP_TOPICS = (m.TOPIC_CLOCK, m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH, m.TOPIC_EE_POSE, m.TOPIC_TAU_P, m.TOPIC_TAU_F, m.TOPIC_FORCE_STATE, m.TOPIC_COMMAND)
+
+
+@pytest.mark.parametrize("mode, depth", [("lockstep", m.QOS.depth), ("realtime", m.OUTPUT_QOS_REALTIME.depth)])
+def test_loop_nodes_publish_with_the_history_of_their_mode(mode, depth):
+    """Each loop topic's publisher, in the nodes as they are built: the deep history in lockstep, the short one in real time."""
+    r = subprocess.run([sys.executable, "-c", QOS_CHILD, str(PAPER), mode], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    depths = json.loads(r.stdout)
+    assert {t: depths[t] for t in LOOP_TOPICS} == {t: depth for t in LOOP_TOPICS}
+    assert m.OUTPUT_QOS_REALTIME.depth < m.QOS.depth
