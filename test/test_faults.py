@@ -341,7 +341,7 @@ def test_force_controller_killed_and_restarted_mid_run(tmp_path):
     for t in stamps:
         got = m.effort(command[t])
         if t not in tau_f and t in tau_p and (t == last_old or first_paired <= t < first_recorded):
-            held, exact, silent, kinds[t] = [m.effort(tau_p[t]), got - m.effort(tau_p[t])], [True, False], [0, 0], "paired, not recorded"
+            held, exact, silent, kinds[t] = [m.effort(tau_p[t]), np.subtract(got, m.effort(tau_p[t]))], [True, False], [0, 0], "paired, not recorded"
             continue
         for came in ((True, True), (True, False), (False, True)):
             if any(c and t not in parts[i] for i, c in enumerate(came)):
@@ -375,7 +375,13 @@ def test_force_controller_killed_and_restarted_mid_run(tmp_path):
     dq = np.array([states[t].velocity for t in since])
     r = np.array([(pose[t].pose.position.x, pose[t].pose.position.y) for t in since])
     assert np.isfinite(q).all() and np.isfinite(dq).all() and np.isfinite(r).all()
-    assert np.abs(q[:, 1]).min() > MIN_ELBOW and np.linalg.norm(r, axis=1).max() < MAX_REACH
+    # The margins are the paper's 10 s path's: past about 14 s the path itself leaves them (README
+    # "Stiffness"), and the sim runs on while the controller restarts, a slow restart for seconds.
+    paper = np.array(since) <= round(sc.sim.duration * 1e9)
+    worst = since[int(np.argmin(np.where(paper, np.abs(q[:, 1]), np.inf)))]
+    where = (f"closest to the stretched arm at t = {worst / 1e9:.3f} s (killed at {last_old / 1e9:.3f} s, paired again at "
+             f"{first_paired / 1e9:.3f} s), force part {kinds.get(worst, 'paired')} there")
+    assert np.abs(q[paper, 1]).min() > MIN_ELBOW and np.linalg.norm(r[paper], axis=1).max() < MAX_REACH, where
     start = np.array([states[t].velocity for t in stamps if t < KILL_AT_NS - 100 * DT_NS])
     assert np.abs(dq).max() < np.abs(start).max(), "faster than the start transient of the healthy run"
     assert WALL_X - 0.1 < r[:, 0].min() and r[:, 0].max() < WALL_X + 0.1
