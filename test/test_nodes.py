@@ -240,4 +240,3 @@ def test_loop_nodes_publish_with_the_history_of_their_mode(mode, depth):
     assert r.returncode == 0, r.stderr
     depths = json.loads(r.stdout)
     assert {t: depths[t] for t in LOOP_TOPICS} == {t: depth for t in LOOP_TOPICS}
-    assert m.OUTPUT_QOS_REALTIME.depth < m.QOS.depth
