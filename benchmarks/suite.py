@@ -22,6 +22,7 @@ so each figure comes with the floor or reference measured beside it.
    without a bag, /clock every clock_period against /clock every step.
 5. real time at 1 kHz: cycle jitter, command age and deadline misses, as the sim reports them;
    and the same of a plain loop that sleeps to each 1 ms deadline, without ROS: the machine's floor.
+   Each is run RT_RUNS times; the table shows the run of the median miss rate and every run's rate.
 6. recorder: the highest lossless rate into MCAP of the rates tried, against the graph's need
    (the faster lockstep graph's messages per second); and the recorder's CPU time per message
    at that rate, i.e. the rate one core of its own would sustain.
@@ -351,6 +352,25 @@ def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
             "age_ms": [float(m[3]), float(m[4]), float(m[5])], "jitter_ms": [float(m[6]), float(m[7]), float(m[8])]}
 
 
+RT_RUNS = 3  # runs of each real-time measurement: one 5 s run's missed periods moved tenfold from run to run here
+
+
+def repeated(measure: Callable[[], dict], runs: int = RT_RUNS) -> dict:
+    """`runs` results of one real-time measurement; the table shows the run of the median miss rate."""
+    return {"runs": [measure() for _ in range(runs)]}
+
+
+def median_run(result: dict) -> tuple[dict | None, list[dict]]:
+    """(the completed run of the median miss rate, or None if none completed; the runs that did not complete)."""
+    done = sorted((run for run in result["runs"] if run.get("completed", True)), key=lambda run: run["miss_pct"])
+    return (done[len(done) // 2] if done else None), [run for run in result["runs"] if not run.get("completed", True)]
+
+
+def miss_rates(result: dict) -> str:
+    """Every completed run's miss rate, lowest first."""
+    return ", ".join(f"{run['miss_pct']:.2f}" for run in sorted((r for r in result["runs"] if r.get("completed", True)), key=lambda r: r["miss_pct"]))
+
+
 def sleep_floor(seconds: float, dt: float = 1e-3) -> dict:
     """A loop without ROS that sleeps to each deadline of a dt period, counted as the sim counts
     its real-time periods: a miss is an interval over 1.5 dt, jitter is |interval - dt|. It runs
@@ -474,17 +494,20 @@ def table(r: dict) -> str:
                  f"rclpy object: {mc['publish_object_us']:.1f} / deserialize {mc['take_object_us']:.1f} µs | "
                  f"{mc['publish_object_us'] / mc['publish_bytes_us']:.1f} / {mc['take_object_us'] / mc['take_bytes_us']:.1f} | |")
     for key, label in (("realtime_composed", "real time 1 kHz, composed"), ("realtime_graph", "real time 1 kHz, processes")):
-        rt = r[key]
-        label = f"{label}, {rt['scheduler']}"
-        if rt["completed"]:
-            lines.append(f"| {label} | jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in rt['jitter_ms'])} ms; command age "
-                         f"p50/p99 {rt['age_ms'][0]:.0f}/{rt['age_ms'][1]:.0f} ms{'; diverged' if rt['diverged'] else ''} | misses | "
-                         f"{rt['miss_pct']:.2f} % | p99 jitter < 0.5 ms, misses < 0.1 % |")
-        else:
-            why = rt["note"].replace("|", "\\|")
-            lines.append(f"| {label} | did not complete: {why} | | | p99 jitter < 0.5 ms |")
-    sf = r["sleep_floor"]
-    lines.append(f"| 1 kHz sleep loop without ROS, {sf['scheduler']} (the machine's real-time floor) | jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in sf['jitter_ms'])} ms "
+        rt, failed = median_run(r[key])
+        runs = len(r[key]["runs"])
+        stopped = "; ".join(f"did not complete: {run['note']}" for run in failed).replace("|", "\\|")
+        if rt is None:
+            lines.append(f"| {label}, {failed[0]['scheduler']} | none of {runs} runs completed; {stopped} | | | p99 jitter < 0.5 ms |")
+            continue
+        of = f"the median of {runs} runs" if not failed else f"the median of the {runs - len(failed)} of {runs} runs that completed"
+        lines.append(f"| {label}, {rt['scheduler']}, {of} | jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in rt['jitter_ms'])} ms; "
+                     f"command age p50/p99 {rt['age_ms'][0]:.0f}/{rt['age_ms'][1]:.0f} ms{'; diverged' if rt['diverged'] else ''}; "
+                     f"misses of the runs {miss_rates(r[key])} %{'; ' + stopped if stopped else ''} | misses | "
+                     f"{rt['miss_pct']:.2f} % | p99 jitter < 0.5 ms, misses < 0.1 % |")
+    sf, _ = median_run(r["sleep_floor"])
+    lines.append(f"| 1 kHz sleep loop without ROS, {sf['scheduler']} (the machine's real-time floor), the median of {len(r['sleep_floor']['runs'])} runs "
+                 f"| jitter p50/p99/max {'/'.join(f'{v:.2f}' for v in sf['jitter_ms'])} ms; misses of the runs {miss_rates(r['sleep_floor'])} % "
                  f"| misses | {sf['miss_pct']:.2f} % | |")
     rec = r["recorder"]
     need = max(row["steps_per_s"] for row, _ in layouts) * topics_per_step()
@@ -539,9 +562,9 @@ def main(argv: list[str] | None = None) -> int:
             ("graph_grouped", lambda: {group: graph(tmp, duration, group) for group in GROUPS}),
             ("callbacks", lambda: callbacks.measure(PAPER, min(duration, 8.0))),
             ("composed", lambda: composed(tmp, duration)),
-            ("realtime_composed", lambda: realtime(tmp, min(duration, 5.0), True)),
-            ("realtime_graph", lambda: realtime(tmp, min(duration, 5.0), False)),
-            ("sleep_floor", lambda: sleep_floor(min(duration, 5.0))),
+            ("realtime_composed", lambda: repeated(lambda: realtime(tmp, min(duration, 5.0), True))),
+            ("realtime_graph", lambda: repeated(lambda: realtime(tmp, min(duration, 5.0), False))),
+            ("sleep_floor", lambda: repeated(lambda: sleep_floor(min(duration, 5.0)))),
             ("recorder", lambda: recorder(tmp, [10000, 20000, 30000, 40000, 50000, 60000], 2.0)),
         ]
         failed = run_stages(steps, r)

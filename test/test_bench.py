@@ -1,5 +1,5 @@
 """benchmarks/suite.py's step by segment, on a bag whose publish times are known; benchmarks/latency.py's loop;
-benchmarks/instructions.py's count; a failing benchmark in the suite."""
+benchmarks/instructions.py's count; a failing benchmark in the suite; the real-time rows."""
 from __future__ import annotations
 
 import sys
@@ -96,3 +96,20 @@ def test_a_failing_benchmark_is_recorded_and_the_others_still_run(capsys):
     assert failed == ["callbacks"]
     assert r == {"first": {"x": 1}, "callbacks": {"error": "RuntimeError: torque_mixer wrote no timings"}, "last": {"y": 2}}
     assert "[2/3] callbacks failed: RuntimeError: torque_mixer wrote no timings" in capsys.readouterr().err
+
+
+def test_real_time_rows_show_the_median_run_and_every_rate():
+    """make bench runs each real-time measurement suite.RT_RUNS times; the row is the run of the median miss rate."""
+    def run(pct: float) -> dict:
+        return {"completed": True, "miss_pct": pct, "jitter_ms": [0.0, pct, 1.0]}
+
+    stopped = {"completed": False, "note": "the arm left the controllers' input range"}
+    r = {"runs": [run(0.4), run(0.02), run(0.1)]}
+    assert suite.median_run(r) == (run(0.1), [])
+    assert suite.miss_rates(r) == "0.02, 0.10, 0.40"
+    r = {"runs": [run(0.4), stopped, run(0.02)]}
+    assert suite.median_run(r) == (run(0.4), [stopped])  # of two, the higher
+    assert suite.miss_rates(r) == "0.02, 0.40"
+    assert suite.median_run({"runs": [stopped]}) == (None, [stopped])
+    calls = []
+    assert suite.repeated(lambda: calls.append(1) or run(len(calls))) == {"runs": [run(k) for k in range(1, suite.RT_RUNS + 1)]}
