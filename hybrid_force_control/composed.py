@@ -88,7 +88,8 @@ def _take_in_batches(host, recorder) -> None:
     so the bag has the publishers' source timestamps. The recorder's discovery timer moves to
     host with it. Not in real time: a batch holds the sim's timer (with 10 ms batches, 273 of
     5000 periods were late, against 28 per message; with 1 ms batches 35-776 against 24-185 in
-    6 alternating runs).
+    6 alternating runs; under SCHED_FIFO, two alternating runs each: 10 ms batches 176 and 468,
+    2 ms batches 39 and 161, per message 0 and 125).
     """
     from rclpy.clock import Clock, ClockType
 
