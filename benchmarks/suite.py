@@ -332,8 +332,8 @@ def message_costs() -> dict:
         rclpy.try_shutdown(context=context)
 
 
-def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
-    bag = tmp / ("rt_composed" if composed_mode else "rt_graph")
+def realtime(tmp: Path, duration: float, composed_mode: bool, run: int = 0) -> dict:
+    bag = tmp / f"rt_{'composed' if composed_mode else 'graph'}_{run}"  # a bag of its own: hfc run refuses an existing one
     args = [HFC, "run", str(PAPER), "--mode", "realtime", "--bag", str(bag), "--duration", str(duration), "--json",
             "--set", "torque_mixer.partner_timeout=0.002"]
     proc = subprocess.run(args + (["--composed"] if composed_mode else []), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -355,9 +355,9 @@ def realtime(tmp: Path, duration: float, composed_mode: bool) -> dict:
 RT_RUNS = 3  # runs of each real-time measurement: one 5 s run's missed periods moved tenfold from run to run here
 
 
-def repeated(measure: Callable[[], dict], runs: int = RT_RUNS) -> dict:
-    """`runs` results of one real-time measurement; the table shows the run of the median miss rate."""
-    return {"runs": [measure() for _ in range(runs)]}
+def repeated(measure: Callable[[int], dict], runs: int = RT_RUNS) -> dict:
+    """`runs` results of one real-time measurement, measure(0) to measure(runs - 1); the table shows the run of the median miss rate."""
+    return {"runs": [measure(k) for k in range(runs)]}
 
 
 def median_run(result: dict) -> tuple[dict | None, list[dict]]:
@@ -562,9 +562,9 @@ def main(argv: list[str] | None = None) -> int:
             ("graph_grouped", lambda: {group: graph(tmp, duration, group) for group in GROUPS}),
             ("callbacks", lambda: callbacks.measure(PAPER, min(duration, 8.0))),
             ("composed", lambda: composed(tmp, duration)),
-            ("realtime_composed", lambda: repeated(lambda: realtime(tmp, min(duration, 5.0), True))),
-            ("realtime_graph", lambda: repeated(lambda: realtime(tmp, min(duration, 5.0), False))),
-            ("sleep_floor", lambda: repeated(lambda: sleep_floor(min(duration, 5.0)))),
+            ("realtime_composed", lambda: repeated(lambda k: realtime(tmp, min(duration, 5.0), True, k))),
+            ("realtime_graph", lambda: repeated(lambda k: realtime(tmp, min(duration, 5.0), False, k))),
+            ("sleep_floor", lambda: repeated(lambda k: sleep_floor(min(duration, 5.0)))),
             ("recorder", lambda: recorder(tmp, [10000, 20000, 30000, 40000, 50000, 60000], 2.0)),
         ]
         failed = run_stages(steps, r)

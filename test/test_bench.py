@@ -111,5 +111,11 @@ def test_real_time_rows_show_the_median_run_and_every_rate():
     assert suite.median_run(r) == (run(0.4), [stopped])  # of two, the higher
     assert suite.miss_rates(r) == "0.02, 0.40"
     assert suite.median_run({"runs": [stopped]}) == (None, [stopped])
-    calls = []
-    assert suite.repeated(lambda: calls.append(1) or run(len(calls))) == {"runs": [run(k) for k in range(1, suite.RT_RUNS + 1)]}
+    assert suite.repeated(lambda k: run(k)) == {"runs": [run(k) for k in range(suite.RT_RUNS)]}
+
+
+def test_each_real_time_run_records_a_bag_of_its_own(tmp_path):
+    """hfc run refuses an existing bag, so a second run into the first one's would report the first one's log again."""
+    suite.repeated(lambda k: suite.realtime(tmp_path, 0.2, False, k), runs=2)
+    logs = sorted(p.parent.name for p in tmp_path.glob("*.logs/sim_node.log"))
+    assert logs == ["rt_graph_0.logs", "rt_graph_1.logs"]
