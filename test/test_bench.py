@@ -1,5 +1,5 @@
 """benchmarks/suite.py's step by segment, on a bag whose publish times are known; benchmarks/latency.py's loop;
-benchmarks/instructions.py's count; a failing benchmark in the suite; the real-time rows."""
+benchmarks/instructions.py's count; a failing benchmark in the suite; the real-time rows; publish_waits.py's reading of a trace."""
 from __future__ import annotations
 
 import sys
@@ -119,3 +119,19 @@ def test_each_real_time_run_records_a_bag_of_its_own(tmp_path):
     suite.repeated(lambda k: suite.realtime(tmp_path, 0.2, False, k), runs=2)
     logs = sorted(p.parent.name for p in tmp_path.glob("*.logs/sim_node.log"))
     assert logs == ["rt_graph_0.logs", "rt_graph_1.logs"]
+
+
+def test_publish_waits_finds_the_wait_and_the_waker():
+    """benchmarks/publish_waits.py on a trace in ftrace's text format: the sim thread (pid 10) leaves the CPU inside a
+    marked publish for 1.2 ms and is woken by its receive thread (pid 11)."""
+    import publish_waits
+
+    trace = """\
+# tracer: nop
+        sim_node-10      [001] d..2.   100.000100: sched_switch: prev_comm=sim_node prev_pid=10 prev_prio=49 prev_state=S ==> next_comm=swapper/1 next_pid=0 next_prio=120
+   dds.shm.7003-11       [000] d..2.   100.001250: sched_waking: comm=sim_node pid=10 prio=49 target_cpu=001
+          <idle>-0       [001] d..2.   100.001300: sched_switch: prev_comm=swapper/1 prev_pid=0 prev_prio=120 prev_state=R ==> next_comm=sim_node next_pid=10 next_prio=49
+        sim_node-10      [001] ...1.   100.001400: tracing_mark_write: LONGPUB /joint_states start=100.000050 took_us=1350
+        sim_node-10      [001] d..2.   100.002000: sched_switch: prev_comm=sim_node prev_pid=10 prev_prio=49 prev_state=S ==> next_comm=swapper/1 next_pid=0 next_prio=120
+""".splitlines()
+    assert publish_waits.analyse(trace) == [{"topic": "/joint_states", "took_us": 1350, "off_cpu_us": 1200, "woken_by": {"dds.shm.7003-11": 1}}]
