@@ -27,7 +27,7 @@ from sensor_msgs.msg import JointState
 
 from hybrid_force_control.force import ForceState
 from hybrid_force_control.guard import GuardParams, check_joint_message, check_values
-from hybrid_force_control.timebase import PacingParams, stamp_to_ns
+from hybrid_force_control.timebase import realtime, stamp_to_ns
 
 TOPIC_CLOCK = "/clock"
 TOPIC_JOINT_STATES = "/joint_states"
@@ -57,13 +57,8 @@ NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Re
 OUTPUT_QOS_REALTIME = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def realtime(node) -> bool:
-    """Whether `node`, a node of the loop (its `params` declare timebase.PacingParams), runs in real time."""
-    return node.params.get(PacingParams).mode == "realtime"
-
-
 def input_qos(node) -> QoSProfile:
-    """The QoS `node` subscribes its inputs with in its pacing mode; in real time its log says so."""
+    """The QoS `node`, a node of the loop, subscribes its inputs with in its pacing mode; in real time its log says so."""
     if not realtime(node):
         return QOS
     node.get_logger().info("real time: each input keeps its newest message only")

@@ -31,6 +31,11 @@ class PacingParams:
                                  "or an rtprio limit (README 'Real-time mode')", 0, 99, read_only=True)
 
 
+def realtime(node) -> bool:
+    """Whether `node`, a node of the loop (its `params` declare PacingParams), runs in real time."""
+    return node.params.get(PacingParams).mode == "realtime"
+
+
 def set_fifo(priority: int) -> int:
     """Put every thread of this process under SCHED_FIFO at priority; how many there were.
 
@@ -57,7 +62,7 @@ def realtime_priority(node) -> None:
     (README "Real-time mode").
     """
     pacing = node.params.get(PacingParams)
-    if pacing.mode != "realtime" or pacing.thread_priority == 0:
+    if not realtime(node) or pacing.thread_priority == 0:
         return
     try:
         threads = set_fifo(pacing.thread_priority)
