@@ -360,15 +360,20 @@ def repeated(measure: Callable[[int], dict], runs: int = RT_RUNS) -> dict:
     return {"runs": [measure(k) for k in range(runs)]}
 
 
+def _completed(result: dict) -> list[dict]:
+    """The runs that completed (the sleep loop's always do), lowest miss rate first."""
+    return sorted((run for run in result["runs"] if run.get("completed", True)), key=lambda run: run["miss_pct"])
+
+
 def median_run(result: dict) -> tuple[dict | None, list[dict]]:
     """(the completed run of the median miss rate, or None if none completed; the runs that did not complete)."""
-    done = sorted((run for run in result["runs"] if run.get("completed", True)), key=lambda run: run["miss_pct"])
+    done = _completed(result)
     return (done[len(done) // 2] if done else None), [run for run in result["runs"] if not run.get("completed", True)]
 
 
 def miss_rates(result: dict) -> str:
     """Every completed run's miss rate, lowest first."""
-    return ", ".join(f"{run['miss_pct']:.2f}" for run in sorted((r for r in result["runs"] if r.get("completed", True)), key=lambda r: r["miss_pct"]))
+    return ", ".join(f"{run['miss_pct']:.2f}" for run in _completed(result))
 
 
 def sleep_floor(seconds: float, dt: float = 1e-3) -> dict:
