@@ -115,6 +115,7 @@ class Player:
     """The player's services, called from the probe; fails naming the log if the player died."""
 
     SERVICES = {"pause": Trigger, "resume": Trigger, "toggle_paused": Trigger, "play_next": Trigger, "set_paused": SetBool}
+    REPEATABLE = {"pause", "resume", "set_paused"}
 
     def __init__(self, p: Probe, proc: subprocess.Popen, log: Path) -> None:
         self.p, self.proc, self.log = p, proc, log
@@ -138,9 +139,18 @@ class Player:
         self.until(lambda: all(c.service_is_ready() for c in self.clients.values()), "the player's services")
 
     def call(self, name: str, data: bool | None = None):
+        """The player's answer. A request that gives the same state and answer when repeated is sent
+        again until answered (Probe.call: rmw_fastrtps may drop a new client's first response);
+        play_next and toggle_paused would act twice, so they are sent once."""
         request = self.SERVICES[name].Request()
         if data is not None:
             request.data = data
+        if name in self.REPEATABLE:
+            try:
+                return self.p.call(self.clients[name], request, TIMEOUT, f"the answer of ~/{name}")
+            except AssertionError:
+                self.alive()  # a dead player says so, with its log
+                raise
         future = self.clients[name].call_async(request)
         self.until(future.done, f"the answer of ~/{name}")
         return future.result()
