@@ -49,7 +49,7 @@ import numpy as np
 from hybrid_force_control import messages as m
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import check_groups, last_error
-from hybrid_force_control.timebase import PacingParams
+from hybrid_force_control.timebase import PacingParams, missed_periods
 
 import callbacks  # benchmarks/callbacks.py, flood.py and instructions.py: this script's directory is on the path
 import instructions
@@ -342,7 +342,7 @@ def realtime(tmp: Path, duration: float, composed_mode: bool, run: int = 0) -> d
     m = re.search(r"deadline misses: (\d+) of (\d+) periods; command age p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms; "
                   r"cycle jitter p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms", text)
     diverged = "diverged" in text
-    fifo = re.search(r"real time: SCHED_FIFO priority (\d+)", text)  # timebase.realtime_priority's line (composed: one per node of the process)
+    fifo = re.search(r"real time: SCHED_FIFO priority (\d+)", text)  # timebase.setup_realtime's line (composed: one per node of the process)
     scheduler = f"SCHED_FIFO {fifo[1]}" if fifo else "default scheduler"
     if not m:
         why = last_error(log).removeprefix(": ")  # the sim's reason, as hfc run gives it
@@ -378,7 +378,7 @@ def miss_rates(result: dict) -> str:
 
 def sleep_floor(seconds: float, dt: float = 1e-3) -> dict:
     """A loop without ROS that sleeps to each deadline of a dt period, counted as the sim counts
-    its real-time periods: a miss is an interval over 1.5 dt, jitter is |interval - dt|. It runs
+    its real-time periods: timebase.missed_periods of each interval, jitter |interval - dt|. It runs
     under SCHED_FIFO at the loop nodes' default thread_priority, as the stack's real-time runs do,
     where the machine allows it (the result says which)."""
     priority = PacingParams().thread_priority
@@ -403,7 +403,10 @@ def _sleep_loop(seconds: float, dt: float) -> dict:
         last = now
     gaps = np.array(intervals)
     jitter = np.abs(gaps - dt) * 1e3
-    return {"periods": len(gaps), "miss_pct": 100.0 * float(np.mean(gaps > 1.5 * dt)),
+    dt_ns = round(dt * 1e9)
+    misses = sum(missed_periods(round(g * 1e9), dt_ns) for g in gaps)
+    periods = round(float(gaps.sum()) / dt)  # the sleeps' deadlines, whether a wake-up came for each or not
+    return {"periods": periods, "miss_pct": 100.0 * misses / max(periods, 1),
             "jitter_ms": [float(np.percentile(jitter, 50)), float(np.percentile(jitter, 99)), float(jitter.max())]}
 
 

@@ -27,6 +27,7 @@ from typing import Callable
 from hybrid_force_control.graph import LOOP_NODES, node_arguments, run_overrides
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import take_waiting
+from hybrid_force_control.timebase import REALTIME_ENVIRONMENT
 
 # The default executor, measured with benchmarks/composed_executors.py on this project's 2-core
 # machine (shared, load average 0.6-1.0 during the measurement): paper scenario
@@ -203,9 +204,13 @@ def run_composed(
             sim.done.set_result(INTERRUPTED)
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    saved_log_dir = os.environ.get("ROS_LOG_DIR")
-    if logs is not None:
-        os.environ["ROS_LOG_DIR"] = str(logs)
+    # The logs' directory, and in real time the middleware's transports (timebase.REALTIME_ENVIRONMENT),
+    # for this run only: rclpy.init reads them.
+    environment = {"ROS_LOG_DIR": str(logs)} if logs is not None else {}
+    if mode == "realtime":
+        environment.update({k: v for k, v in REALTIME_ENVIRONMENT.items() if k not in os.environ})
+    saved_environment = {k: os.environ.get(k) for k in environment}
+    os.environ.update(environment)
     context = rclpy.Context()
     started = time.monotonic()
     try:
@@ -260,11 +265,12 @@ def run_composed(
         rclpy.try_shutdown(context=context)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        if logs is not None:
-            if saved_log_dir is None:
-                os.environ.pop("ROS_LOG_DIR", None)
+        for k, v in saved_environment.items():
+            if v is None:
+                os.environ.pop(k, None)
             else:
-                os.environ["ROS_LOG_DIR"] = saved_log_dir
+                os.environ[k] = v
+        if logs is not None:
             _name_log_file(logs)
     result.wall_s = time.monotonic() - started
     if interrupted.is_set():

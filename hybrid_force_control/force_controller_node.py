@@ -20,7 +20,7 @@ from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
 from hybrid_force_control.pairing import StampPairer
 from hybrid_force_control.rbfln import RanParams
 from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node
-from hybrid_force_control.timebase import ns_to_s, realtime_priority
+from hybrid_force_control.timebase import ns_to_s, setup_realtime
 
 INPUTS = (m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH)
 
@@ -38,7 +38,7 @@ class ForceControllerNode(Node):
         self.pub = self.create_publisher(JointState, m.TOPIC_TAU_F, out)
         self.state_pub = self.create_publisher(JointState, m.TOPIC_FORCE_STATE, out)
         qos = m.input_qos(self)
-        realtime_priority(self)
+        setup_realtime(self)
         for i, kind in enumerate((JointState, WrenchStamped)):
             m.subscribe(self, kind, INPUTS[i], functools.partial(self.arrived, i), qos)
         self._reset_handle = on_clock_reset(self, self.on_new_run)

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from hybrid_force_control.params import ConfigError
+from hybrid_force_control.timebase import REALTIME_ENVIRONMENT
 
 PACKAGE = "hybrid_force_control"
 NODES = ("mcap_recorder", "position_controller", "force_controller", "torque_mixer", "sim_node")
@@ -32,6 +33,15 @@ def ros_environment() -> dict[str, str]:
     env = dict(os.environ)
     if not env.get("AMENT_PREFIX_PATH"):
         env["AMENT_PREFIX_PATH"] = sys.prefix
+    return env
+
+
+def run_environment(mode: str) -> dict[str, str]:
+    """The environment of a run's processes: ros_environment(), and in real time
+    timebase.REALTIME_ENVIRONMENT for each variable this process does not set itself."""
+    env = ros_environment()
+    if mode == "realtime":
+        env = {**REALTIME_ENVIRONMENT, **env}
     return env
 
 
@@ -183,7 +193,7 @@ def run_graph(
             monitor.create_subscription(Clock, TOPIC_CLOCK, lambda msg: progress(msg.clock.sec + msg.clock.nanosec * 1e-9), QOS)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(monitor)
-        with Graph(config, logs) as graph:
+        with Graph(config, logs, env=run_environment(mode)) as graph:
             graph.start("mcap_recorder", [*overrides.get("mcap_recorder", []), f"bag_path:={bag}"])
             node_overrides = run_overrides(overrides, mode, extra_subscribers=1)  # the sim last: its process starts the run
             grouped = {name: group for group in groups for name in group}

@@ -12,7 +12,7 @@ from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
 from hybrid_force_control.position import PositionConfig, PositionController
 from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node
-from hybrid_force_control.timebase import ns_to_s, realtime_priority
+from hybrid_force_control.timebase import ns_to_s, setup_realtime
 
 
 class PositionControllerNode(Node):
@@ -27,7 +27,7 @@ class PositionControllerNode(Node):
         self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_TAU_P, m.output_qos(self))
         m.subscribe(self, JointState, m.TOPIC_JOINT_STATES, self.on_state, m.input_qos(self))
-        realtime_priority(self)
+        setup_realtime(self)
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
     def reset(self) -> None:

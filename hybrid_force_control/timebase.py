@@ -31,6 +31,23 @@ class PacingParams:
                                  "or an rtprio limit (README 'Real-time mode')", 0, 99, read_only=True)
 
 
+# Real time runs Fast DDS on UDP only: its shared-memory transport checks a port's listeners
+# when it opens one and can sleep a third of its health-check timeout (333 ms by default) doing
+# so, holding locks that publish() and take() need in every process of the graph (Fast DDS issue
+# 6535; README "Real-time mode"). hfc run sets this for the processes it starts, unless the
+# variable is set already.
+REALTIME_ENVIRONMENT = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+SHM_FREE_TRANSPORTS = ("UDPv4", "UDPv6")
+
+
+def missed_periods(interval_ns: int, dt_ns: int) -> int:
+    """Deadlines a timer of period dt missed in one interval between two of its calls: none
+    within 1.5 dt; else the periods the interval spans less the one the call ran in. A call 0.6 dt
+    late misses one deadline; a stall of 333 periods misses 332, because the timer does not run
+    the calls it skipped."""
+    return round(interval_ns / dt_ns) - 1 if interval_ns > 1.5 * dt_ns else 0
+
+
 def realtime(node) -> bool:
     """Whether `node`, a node of the loop (its `params` declare PacingParams), runs in real time."""
     return node.params.get(PacingParams).mode == "realtime"
@@ -53,16 +70,20 @@ def set_fifo(priority: int) -> int:
     return count
 
 
-def realtime_priority(node) -> None:
-    """In real time, run node's process under SCHED_FIFO at its thread_priority (PacingParams);
-    its log says what it got, or why not. Lockstep, or priority 0, changes nothing.
+def setup_realtime(node) -> None:
+    """In real time, run node's process under SCHED_FIFO at its thread_priority (PacingParams),
+    and check its Fast DDS transports (REALTIME_ENVIRONMENT); its log says what it got, or why
+    not. Lockstep changes nothing, and priority 0 keeps the scheduler.
 
     Under the default scheduler the sim's timer waits for the other processes of the graph on a
     busy machine: with the 2 cores shared by five processes, 3-5 % of 1 kHz periods came late
     (README "Real-time mode").
     """
+    if not realtime(node):
+        return
+    check_transports(node)
     pacing = node.params.get(PacingParams)
-    if not realtime(node) or pacing.thread_priority == 0:
+    if pacing.thread_priority == 0:
         return
     try:
         threads = set_fifo(pacing.thread_priority)
@@ -71,3 +92,14 @@ def realtime_priority(node) -> None:
                                "the process keeps the default scheduler (README 'Real-time mode')")
         return
     node.get_logger().info(f"real time: SCHED_FIFO priority {pacing.thread_priority} for the {threads} threads of this process")
+
+
+def check_transports(node) -> None:
+    """Log the Fast DDS transports of node's process; a warning if shared memory may be among them."""
+    value = os.environ.get("FASTDDS_BUILTIN_TRANSPORTS", "")
+    if value.split("?")[0] in SHM_FREE_TRANSPORTS:
+        node.get_logger().info(f"real time: Fast DDS transports FASTDDS_BUILTIN_TRANSPORTS={value}")
+        return
+    node.get_logger().warn(f"real time: Fast DDS may use shared memory (FASTDDS_BUILTIN_TRANSPORTS={value or 'unset'}), whose port "
+                           "health check can hold a publish for 333 ms (Fast DDS issue 6535); across processes set "
+                           "FASTDDS_BUILTIN_TRANSPORTS=UDPv4 for every node, as hfc run does (README 'Real-time mode')")

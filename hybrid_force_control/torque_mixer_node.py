@@ -22,7 +22,7 @@ from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
 from hybrid_force_control.mixer import Mixer, MixerConfig
 from hybrid_force_control.pairing import StampPairer
 from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node
-from hybrid_force_control.timebase import ns_to_s, realtime_priority
+from hybrid_force_control.timebase import ns_to_s, setup_realtime
 
 INPUTS = (m.TOPIC_TAU_P, m.TOPIC_TAU_F)
 SOURCES = ("position_controller", "force_controller")
@@ -40,7 +40,7 @@ class TorqueMixerNode(Node):
         self.reset()
         self.pub = self.create_publisher(JointState, m.TOPIC_COMMAND, m.output_qos(self))
         qos = m.input_qos(self)
-        realtime_priority(self)
+        setup_realtime(self)
         for i in range(2):
             m.subscribe(self, JointState, INPUTS[i], functools.partial(self.arrived, i), qos)
         self.create_timer(CHECK_PERIOD_S, self.cover_for_silent, clock=Clock(clock_type=ClockType.STEADY_TIME))

@@ -7,7 +7,8 @@ torque received on /joint_torque_command.
   whose command does not come within resend_period is published again; after
   lockstep_timeout the step runs under the safe torque, and the log names the silent node.
 - realtime: a wall-clock timer steps the plant every dt under the latest command (zero-order
-  hold), counting deadline misses and the age of the newest command. A command is as old as
+  hold), counting deadline misses (timebase.missed_periods: a stall counts every period it
+  skipped) and the age of the newest command. A command is as old as
   the state it answers (the sim's time less its stamp, not the time since it arrived): one
   older than command_timeout is replaced by the safe torque (the watchdog) until fresher
   commands come, so a burst of late answers after a stall is not applied as if it were new.
@@ -37,7 +38,7 @@ from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import GuardParams
 from hybrid_force_control.ros_params import NodeParameters, run_node, take_waiting
-from hybrid_force_control.timebase import PacingParams, realtime_priority
+from hybrid_force_control.timebase import PacingParams, missed_periods, setup_realtime
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
 from sim_node.simulator import PlantDiverged, SimNodeParams, SimParams, Simulator, safe_torque
 
@@ -80,7 +81,7 @@ class SimNode(Node):
             m.TOPIC_EE_POSE: self.create_publisher(PoseStamped, m.TOPIC_EE_POSE, out),
         }
         self.command_sub = m.subscribe(self, JointState, m.TOPIC_COMMAND, self.on_command, m.input_qos(self))
-        realtime_priority(self)
+        setup_realtime(self)
         # The watchdog watches the controllers' torques too, to say who is silent. Their
         # subscriptions belong to a node of their own, /sim_node/watchdog, that no executor spins:
         # the middleware keeps the newest torque of each (depth 1), and silent_node() takes it
@@ -99,6 +100,7 @@ class SimNode(Node):
         self.ages_ns: list[int] = []
         self.jitter_ns: list[int] = []  # realtime: |tick interval - dt| of every period
         self.first_state_at: float | None = None  # monotonic s of the first published state
+        self.first_tick_ns: int | None = None  # realtime: steady ns of the first and the last timer call
         self.last_tick_ns: int | None = None
         self.running = False
         self.ready_since: float | None = None
@@ -246,8 +248,9 @@ class SimNode(Node):
         now = self.steady.now().nanoseconds
         if self.last_tick_ns is not None:
             self.jitter_ns.append(abs(now - self.last_tick_ns - self.sim.dt_ns))
-            if now - self.last_tick_ns > 1.5 * self.sim.dt_ns:
-                self.misses += 1
+            self.misses += missed_periods(now - self.last_tick_ns, self.sim.dt_ns)
+        else:
+            self.first_tick_ns = now
         self.last_tick_ns = now
         if self.latest is None:
             tau = (0.0, 0.0)  # before the first command
@@ -263,6 +266,13 @@ class SimNode(Node):
                                 f"{self.node_params.command_timeout} s ({self.silent_node()} silent): applying the safe torque ({self.node_params.safe_torque})")
                 tau = safe_torque(self.node_params, self.sim.dq)
         self.advance(tau)
+
+    def periods(self) -> int:
+        """Realtime: the timer's periods from its first call to its last, the ones it skipped
+        included (each a missed deadline)."""
+        if self.first_tick_ns is None:
+            return 0
+        return round((self.last_tick_ns - self.first_tick_ns) / self.sim.dt_ns) + 1
 
     def finish(self) -> None:
         self.running = False  # the run is over: no more steps, resends or watchdog steps
@@ -280,7 +290,7 @@ class SimNode(Node):
             ages = np.array(self.ages_ns or [0]) / 1e6
             jitter = np.array(self.jitter_ns or [0]) / 1e6
             log.info(
-                f"deadline misses: {self.misses} of {self.sim.k} periods; command age p50 {np.percentile(ages, 50):.3f} ms, "
+                f"deadline misses: {self.misses} of {self.periods()} periods; command age p50 {np.percentile(ages, 50):.3f} ms, "
                 f"p99 {np.percentile(ages, 99):.3f} ms, max {ages.max():.3f} ms; cycle jitter p50 {np.percentile(jitter, 50):.3f} ms, "
                 f"p99 {np.percentile(jitter, 99):.3f} ms, max {jitter.max():.3f} ms"
             )

@@ -79,6 +79,8 @@ def test_composed_realtime_records_without_chunks_unless_told_otherwise(tmp_path
         with open(next(bag.glob("*.mcap")), "rb") as f:
             assert bool(make_reader(f).get_summary().chunk_indexes) is chunked, preset
         assert [m.stamp_ns(s) for s in by_topic(bag)[m.TOPIC_JOINT_STATES]] == [k * 10_000_000 for k in range(50)]
+        log = (tmp_path / f"{bag.name}.logs" / LOG_FILE).read_text()
+        assert log.count("real time: Fast DDS transports FASTDDS_BUILTIN_TRANSPORTS=UDPv4") == 4  # the four loop nodes
 
 
 def test_composed_without_a_bag_runs_no_recorder():

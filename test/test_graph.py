@@ -229,11 +229,15 @@ def test_realtime_mode_runs_on_the_wall_clock(tmp_path):
     r = hfc("run", str(PAPER["pd"]), "--bag", str(bag), "--mode", "realtime", "--duration", "2.0", "--json", *REALTIME_SOFT)
     assert r.returncode == 0, r.stderr
     log = (tmp_path / "rt.logs" / "sim_node.log").read_text()
-    assert "realtime run of 2.0 s at dt = 0.01 s" in log and "deadline misses:" in log and "command age p50" in log
+    assert "realtime run of 2.0 s at dt = 0.01 s" in log and "command age p50" in log
+    # The periods from the timer's first call to its last: the 200 steps and any it skipped, each a missed deadline.
+    misses, periods = map(int, re.search(r"deadline misses: (\d+) of (\d+) periods", log).groups())
+    assert periods >= 200 and periods - 200 <= misses <= periods
     for node in ("sim_node", "position_controller", "force_controller", "torque_mixer"):  # hfc run --mode reaches every node
         text = (tmp_path / "rt.logs" / f"{node}.log").read_text()
         assert "real time: each input keeps its newest message only" in text, node
         assert f"real time: each output keeps its last {m.OUTPUT_QOS_REALTIME.depth} messages for resending" in text, node
+        assert "real time: Fast DDS transports FASTDDS_BUILTIN_TRANSPORTS=UDPv4" in text, node  # hfc run's choice for real time
         # SCHED_FIFO at the default priority, or the reason the machine refused it
         assert re.search(r"real time: (SCHED_FIFO priority 50 for the \d+ threads|cannot set SCHED_FIFO priority 50 \()", text), node
     msgs = by_topic(bag)
