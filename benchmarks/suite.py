@@ -344,6 +344,8 @@ def realtime(tmp: Path, duration: float, composed_mode: bool, run: int = 0) -> d
     diverged = "diverged" in text
     fifo = re.search(r"real time: SCHED_FIFO priority (\d+)", text)  # timebase.setup_realtime's line (composed: one per node of the process)
     scheduler = f"SCHED_FIFO {fifo[1]}" if fifo else "default scheduler"
+    udp = re.search(r"real time: Fast DDS transports FASTDDS_BUILTIN_TRANSPORTS=(\S+)", text)  # timebase.check_transports's line
+    scheduler += f", Fast DDS {udp[1]}" if udp else ", Fast DDS with shared memory"
     if not m:
         why = last_error(log).removeprefix(": ")  # the sim's reason, as hfc run gives it
         return {"completed": False, "diverged": diverged, "scheduler": scheduler, "note": (why or (text.strip().splitlines() or ["no output"])[-1])[:300]}
