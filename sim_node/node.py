@@ -269,10 +269,11 @@ class SimNode(Node):
 
     def periods(self) -> int:
         """Realtime: the timer's periods from its first call to its last, the ones it skipped
-        included (each a missed deadline)."""
+        included (each a missed deadline); never fewer than the steps (a late first call
+        shortens the span)."""
         if self.first_tick_ns is None:
             return 0
-        return round((self.last_tick_ns - self.first_tick_ns) / self.sim.dt_ns) + 1
+        return max(self.sim.k, round((self.last_tick_ns - self.first_tick_ns) / self.sim.dt_ns) + 1)
 
     def finish(self) -> None:
         self.running = False  # the run is over: no more steps, resends or watchdog steps
