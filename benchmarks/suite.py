@@ -49,7 +49,7 @@ import numpy as np
 from hybrid_force_control import messages as m
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import check_groups, last_error
-from hybrid_force_control.timebase import PacingParams, missed_periods
+from hybrid_force_control.timebase import PacingParams, deadline_misses
 
 import callbacks  # benchmarks/callbacks.py, flood.py and instructions.py: this script's directory is on the path
 import instructions
@@ -380,7 +380,7 @@ def miss_rates(result: dict) -> str:
 
 def sleep_floor(seconds: float, dt: float = 1e-3) -> dict:
     """A loop without ROS that sleeps to each deadline of a dt period, counted as the sim counts
-    its real-time periods: timebase.missed_periods of each interval, jitter |interval - dt|. It runs
+    its real-time periods (timebase.deadline_misses), jitter |interval - dt|. It runs
     under SCHED_FIFO at the loop nodes' default thread_priority, as the stack's real-time runs do,
     where the machine allows it (the result says which)."""
     priority = PacingParams().thread_priority
@@ -396,19 +396,18 @@ def sleep_floor(seconds: float, dt: float = 1e-3) -> dict:
 
 
 def _sleep_loop(seconds: float, dt: float) -> dict:
-    intervals = []
-    last = start = time.monotonic()
-    for k in range(1, int(round(seconds / dt)) + 1):
-        time.sleep(max(start + k * dt - time.monotonic(), 0.0))
-        now = time.monotonic()
-        intervals.append(now - last)
-        last = now
-    gaps = np.array(intervals)
-    jitter = np.abs(gaps - dt) * 1e3
     dt_ns = round(dt * 1e9)
-    misses = sum(missed_periods(round(g * 1e9), dt_ns) for g in gaps)
-    periods = round(float(gaps.sum()) / dt)  # the sleeps' deadlines, whether a wake-up came for each or not
-    return {"periods": periods, "miss_pct": 100.0 * misses / max(periods, 1),
+    intervals, last = [], None  # ns between each two wake-ups, as the sim times its ticks
+    start = time.monotonic_ns()
+    for k in range(1, int(round(seconds / dt)) + 1):
+        time.sleep(max(start + k * dt_ns - time.monotonic_ns(), 0) / 1e9)
+        now = time.monotonic_ns()
+        if last is not None:
+            intervals.append(now - last)
+        last = now
+    misses, periods = deadline_misses(intervals, dt_ns)
+    jitter = np.abs(np.array(intervals) - dt_ns) / 1e6
+    return {"periods": periods, "miss_pct": 100.0 * misses / periods,
             "jitter_ms": [float(np.percentile(jitter, 50)), float(np.percentile(jitter, 99)), float(jitter.max())]}
 
 

@@ -48,6 +48,14 @@ def missed_periods(interval_ns: int, dt_ns: int) -> int:
     return round(interval_ns / dt_ns) - 1 if interval_ns > 1.5 * dt_ns else 0
 
 
+def deadline_misses(intervals_ns, dt_ns: int) -> tuple[int, int]:
+    """(missed deadlines, periods) of a timer of period dt from the intervals between its calls:
+    missed_periods of each interval, and the periods from its first call to its last, the
+    skipped ones included; never fewer than the calls (a late first call shortens the span)."""
+    misses = sum(missed_periods(i, dt_ns) for i in intervals_ns)
+    return misses, max(len(intervals_ns) + 1, round(sum(intervals_ns) / dt_ns) + 1)
+
+
 def realtime(node) -> bool:
     """Whether `node`, a node of the loop (its `params` declare PacingParams), runs in real time."""
     return node.params.get(PacingParams).mode == "realtime"

@@ -7,7 +7,7 @@ torque received on /joint_torque_command.
   whose command does not come within resend_period is published again; after
   lockstep_timeout the step runs under the safe torque, and the log names the silent node.
 - realtime: a wall-clock timer steps the plant every dt under the latest command (zero-order
-  hold), counting deadline misses (timebase.missed_periods: a stall counts every period it
+  hold), counting deadline misses (timebase.deadline_misses: a stall counts every period it
   skipped) and the age of the newest command. A command is as old as
   the state it answers (the sim's time less its stamp, not the time since it arrived): one
   older than command_timeout is replaced by the safe torque (the watchdog) until fresher
@@ -38,7 +38,7 @@ from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import GuardParams
 from hybrid_force_control.ros_params import NodeParameters, run_node, take_waiting
-from hybrid_force_control.timebase import PacingParams, missed_periods, setup_realtime
+from hybrid_force_control.timebase import PacingParams, deadline_misses, setup_realtime
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
 from sim_node.simulator import PlantDiverged, SimNodeParams, SimParams, Simulator, safe_torque
 
@@ -96,11 +96,9 @@ class SimNode(Node):
         self.step_published_at = 0.0  # monotonic s of the current step's first publication
         self.resent = 0
         self.safe_steps = 0
-        self.misses = 0
         self.ages_ns: list[int] = []
-        self.jitter_ns: list[int] = []  # realtime: |tick interval - dt| of every period
+        self.intervals_ns: list[int] = []  # realtime: steady ns between each two timer calls
         self.first_state_at: float | None = None  # monotonic s of the first published state
-        self.first_tick_ns: int | None = None  # realtime: steady ns of the first and the last timer call
         self.last_tick_ns: int | None = None
         self.running = False
         self.ready_since: float | None = None
@@ -247,10 +245,7 @@ class SimNode(Node):
             return
         now = self.steady.now().nanoseconds
         if self.last_tick_ns is not None:
-            self.jitter_ns.append(abs(now - self.last_tick_ns - self.sim.dt_ns))
-            self.misses += missed_periods(now - self.last_tick_ns, self.sim.dt_ns)
-        else:
-            self.first_tick_ns = now
+            self.intervals_ns.append(now - self.last_tick_ns)
         self.last_tick_ns = now
         if self.latest is None:
             tau = (0.0, 0.0)  # before the first command
@@ -267,14 +262,6 @@ class SimNode(Node):
                 tau = safe_torque(self.node_params, self.sim.dq)
         self.advance(tau)
 
-    def periods(self) -> int:
-        """Realtime: the timer's periods from its first call to its last, the ones it skipped
-        included (each a missed deadline); never fewer than the steps (a late first call
-        shortens the span)."""
-        if self.first_tick_ns is None:
-            return 0
-        return max(self.sim.k, round((self.last_tick_ns - self.first_tick_ns) / self.sim.dt_ns) + 1)
-
     def finish(self) -> None:
         self.running = False  # the run is over: no more steps, resends or watchdog steps
         log = self.get_logger()
@@ -289,9 +276,10 @@ class SimNode(Node):
             log.warn(f"{self.diag.total_rejected} command(s) rejected")
         if self.mode == "realtime":
             ages = np.array(self.ages_ns or [0]) / 1e6
-            jitter = np.array(self.jitter_ns or [0]) / 1e6
+            jitter = np.abs(np.array(self.intervals_ns or [self.sim.dt_ns]) - self.sim.dt_ns) / 1e6
+            misses, periods = deadline_misses(self.intervals_ns, self.sim.dt_ns) if self.last_tick_ns is not None else (0, 0)
             log.info(
-                f"deadline misses: {self.misses} of {self.periods()} periods; command age p50 {np.percentile(ages, 50):.3f} ms, "
+                f"deadline misses: {misses} of {periods} periods; command age p50 {np.percentile(ages, 50):.3f} ms, "
                 f"p99 {np.percentile(ages, 99):.3f} ms, max {ages.max():.3f} ms; cycle jitter p50 {np.percentile(jitter, 50):.3f} ms, "
                 f"p99 {np.percentile(jitter, 99):.3f} ms, max {jitter.max():.3f} ms"
             )

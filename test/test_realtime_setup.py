@@ -1,5 +1,6 @@
 """timebase.setup_realtime: a loop node's process under SCHED_FIFO, and its transports checked,
-in real time and only then; timebase.missed_periods, how the sim counts its late periods.
+in real time and only then; timebase.missed_periods and deadline_misses, how the sim and the
+benchmark's sleep loop count their late periods.
 
 Each case runs in a child process, so that this test process keeps its scheduler.
 """
@@ -12,7 +13,7 @@ import sys
 
 import pytest
 
-from hybrid_force_control.timebase import missed_periods
+from hybrid_force_control.timebase import deadline_misses, missed_periods
 
 CHILD = r"""
 import json, os, resource, sys, threading
@@ -92,3 +93,15 @@ def test_refused_priority_is_a_warning_and_the_run_goes_on():
     assert [level for level, _ in out["logged"]] == ["info", "warn"]
     assert "Operation not permitted" in out["logged"][1][1]
     assert all(t[0] == os.SCHED_OTHER for t in out["threads"])
+
+
+@pytest.mark.parametrize("intervals_dt, misses, periods", [
+    ([1.0, 1.0, 1.0], 0, 4),
+    ([1.6, 0.4, 1.0], 1, 4),  # one call late, the next on its deadline: no period skipped
+    ([1.0, 333.2, 1.0], 332, 336),  # a stall: the timer skipped 332 calls
+    ([333.0, 0.0, 0.0], 332, 334),  # a loop that catches up after the stall instead
+    ([0.4, 1.0, 1.0], 0, 4),  # a late first call shortens the span, not the periods
+])
+def test_deadline_misses_of_a_timers_intervals(intervals_dt, misses, periods):
+    dt_ns = 1_000_000
+    assert deadline_misses([round(i * dt_ns) for i in intervals_dt], dt_ns) == (misses, periods)
