@@ -24,10 +24,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from hybrid_force_control.graph import LOOP_NODES, node_arguments, run_overrides
+from hybrid_force_control.graph import LOOP_NODES, mode_environment, node_arguments, run_overrides
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import take_waiting
-from hybrid_force_control.timebase import REALTIME_ENVIRONMENT
 
 # The default executor, measured with benchmarks/composed_executors.py on this project's 2-core
 # machine (shared, load average 0.6-1.0 during the measurement): paper scenario
@@ -204,11 +203,9 @@ def run_composed(
             sim.done.set_result(INTERRUPTED)
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    # The logs' directory, and in real time the middleware's transports (timebase.REALTIME_ENVIRONMENT),
-    # for this run only: rclpy.init reads them.
-    environment = {"ROS_LOG_DIR": str(logs)} if logs is not None else {}
-    if mode == "realtime":
-        environment.update({k: v for k, v in REALTIME_ENVIRONMENT.items() if k not in os.environ})
+    # The logs' directory and the mode's variables (graph.mode_environment), for this run only:
+    # rclpy.init reads them.
+    environment = {**({"ROS_LOG_DIR": str(logs)} if logs is not None else {}), **mode_environment(mode)}
     saved_environment = {k: os.environ.get(k) for k in environment}
     os.environ.update(environment)
     context = rclpy.Context()

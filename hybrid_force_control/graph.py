@@ -36,13 +36,15 @@ def ros_environment() -> dict[str, str]:
     return env
 
 
+def mode_environment(mode: str) -> dict[str, str]:
+    """What a run in `mode` adds to the environment: in real time, timebase.REALTIME_ENVIRONMENT's
+    variables that this process does not set itself."""
+    return {k: v for k, v in REALTIME_ENVIRONMENT.items() if k not in os.environ} if mode == "realtime" else {}
+
+
 def run_environment(mode: str) -> dict[str, str]:
-    """The environment of a run's processes: ros_environment(), and in real time
-    timebase.REALTIME_ENVIRONMENT for each variable this process does not set itself."""
-    env = ros_environment()
-    if mode == "realtime":
-        env = {**REALTIME_ENVIRONMENT, **env}
-    return env
+    """The environment of a run's processes: ros_environment() and mode_environment(mode)."""
+    return {**ros_environment(), **mode_environment(mode)}
 
 
 def stop_processes(procs: Sequence[subprocess.Popen], sig: int = signal.SIGINT, timeout: float = STOP_TIMEOUT_S) -> list[int]:
