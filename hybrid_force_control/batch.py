@@ -125,10 +125,11 @@ class BatchRbfln:
         rounding only (relative 1e-16 of |sX|^2), far below every RAN threshold; so a distance
         may come out as -1e-16, which only the nearest one is clamped for.
 
-        exp runs on exponents clamped to -PHI_CUTOFF (a free slot's is -inf: numpy's exp is 5x
-        slower on it), and phi is multiplied by the 0/1 mask of the uncut ones. The masks of
-        these arrays follow no pattern, so every masked step is arithmetic: a masked copy
-        (copyto where=) mispredicts a branch per element and costs ten times as much.
+        exp runs only on the exponents that are not cut, gathered by their flat indices; the
+        rest of phi is 0 (a free slot's exponent is -inf, a diverged lane's NaN, whose output is
+        NaN through X anyway). In a sweep of the paper scenario about a third of the 40 x 500
+        slots are active. Numpy's exp on all of them, the cut ones clamped to -PHI_CUTOFF, took
+        183 µs a step on such a mask, mostly because exp is slow near -700; gathered, 54 µs.
         """
         u = self.used
         lanes = self.V.shape[0]
@@ -140,30 +141,32 @@ class BatchRbfln:
         d2 += s[0] * s[0] + s[1] * s[1] + s[2] * s[2] + s[3] * s[3]
         d2 += self._cc[:u]
         nearest = np.sqrt(np.maximum(d2.min(axis=0), 0.0))
-        exponent = np.multiply(d2, self._neg_inv_w2[:u], out=d2)
-        kept = exponent >= -PHI_CUTOFF
-        np.maximum(exponent, -PHI_CUTOFF, out=exponent)
-        np.exp(exponent, out=phi)
-        return np.multiply(phi, kept, out=phi), nearest
+        exponent = np.multiply(d2, self._neg_inv_w2[:u], out=d2).ravel()
+        kept = np.flatnonzero(exponent >= -PHI_CUTOFF)
+        phi.fill(0.0)
+        phi.ravel()[kept] = np.exp(exponent[kept])
+        return phi, nearest
 
     def output(self, phi: np.ndarray, X: tuple) -> np.ndarray:
         V = self.V
         return np.einsum("kl,kl->l", phi, self._W[:phi.shape[0]]) + V[:, 0] + V[:, 1] * X[0] + V[:, 2] * X[1] + V[:, 3] * X[2] + V[:, 4] * X[3]
 
     def learn(self, phi, X, s, gain_w, gain_v, eta, lam, dt, enabled) -> None:
-        """A lane that is not enabled keeps its weights: its decay factor is 1 and its gain 0."""
+        """A lane that is not enabled keeps its weights: its decay factor is 1 and its gain 0.
+        A zero gain's term is left out, as Rbfln.learn leaves out both for the paper's law."""
         u = phi.shape[0]
         on = np.asarray(enabled)
         decay_w, decay_v = np.where(on, 1.0 - dt * eta, 1.0), np.where(on, 1.0 - dt * lam, 1.0)
-        gw, gv = np.where(on, dt * gain_w * s, 0.0), np.where(on, dt * gain_v * s, 0.0)
         W = self._W[:u]
         W *= decay_w
         if gain_w:
-            W += np.multiply(phi, gw, out=self._tmp[:u])
+            W += np.multiply(phi, np.where(on, dt * gain_w * s, 0.0), out=self._tmp[:u])
         V = self.V * decay_v[:, None]
-        V[:, 0] += gv
-        for i in range(N_INPUTS):
-            V[:, i + 1] += gv * X[i]
+        if gain_v:
+            gv = np.where(on, dt * gain_v * s, 0.0)
+            V[:, 0] += gv
+            for i in range(N_INPUTS):
+                V[:, i + 1] += gv * X[i]
         self.V = V
 
     def grow(self, X, nearest, error, t, enabled) -> None:
