@@ -263,7 +263,7 @@ def graph(tmp: Path, duration: float, group: str | None = None) -> dict:
     _, peak, cpu = watch([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json", *grouping], stack_node, "sim_node")
     log = "+".join(check_groups([group.split(",")])[0]) if group else "sim_node"
     rate = steps_per_s(bag.with_name(bag.name + ".logs") / f"{log}.log")
-    floor = floor_rate(executor="events", with_sim=list(GROUPS[group]) if group else [], steps=3000 if group else 10000)
+    floor = floor_rate(executor="events", with_sim=list(GROUPS[group]) if group else [], steps=run_steps(duration))
     out = {"steps_per_s": rate, "floor_steps_per_s": floor["steps_per_s"], "ratio": rate / floor["steps_per_s"], "rss_kB": peak}
     if not group:  # CPU per step of each process, the stack's against the floor's
         out["cpu_us_per_step"] = {n: 1e6 * v / rate for n, v in cpu.items()}
@@ -281,7 +281,7 @@ def composed(tmp: Path, duration: float) -> dict:
     bag = tmp / "composed"
     subprocess.run([HFC, "run", str(PAPER), "--composed", "--bag", str(bag), "--duration", str(duration), "--json"], check=True, stdout=subprocess.DEVNULL)
     rate = steps_per_s(bag.with_name("composed.logs") / "composed.log")
-    floor = floor_rate(executor="events", composed=True)["steps_per_s"]
+    floor = floor_rate(executor="events", composed=True, steps=run_steps(duration))["steps_per_s"]
     # The same without a bag, with /clock at every step against every clock_period (README "Sim time").
     no_bag = {}
     for label, extra in (("clock_every_step", ["--set", f"sim_node.clock_period={load_scenario(PAPER).sim.dt}"]), ("clock_period", [])):
@@ -290,7 +290,14 @@ def composed(tmp: Path, duration: float) -> dict:
     return {"steps_per_s": rate, "floor_steps_per_s": floor, "ratio": rate / floor, "no_bag_steps_per_s": no_bag}
 
 
-def floor_rate(executor: str, composed: bool = False, with_sim: list[str] = (), steps: int = 3000, bag: Path | None = None) -> dict:
+def run_steps(duration: float) -> int:
+    """The steps of a stack run of `duration` sim seconds. A floor runs as many: a floor of 3000
+    composed steps (half a second) read 3138 steps/s in one bench run and 5578-6719 in four
+    runs by hand just after, so a short floor takes a passing stall of the machine for its rate."""
+    return round(duration / load_scenario(PAPER).sim.dt)
+
+
+def floor_rate(executor: str, steps: int, composed: bool = False, with_sim: list[str] = (), bag: Path | None = None) -> dict:
     """{steps_per_s, cpu}: the floor graph's rate, and (across processes) each role's CPU s per wall s;
     with bag, recorded there by the stack's recorder (floor.py --bag)."""
     args = [sys.executable, str(ROOT / "benchmarks" / "floor.py"), "run", "--steps", str(steps), "--recorder", "--executor", executor]
