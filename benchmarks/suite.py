@@ -454,6 +454,8 @@ def table(r: dict) -> str:
         "| benchmark | figure | against | ratio | goal |",
         "|---|---|---|---:|---|",
     ]
+    if r.get("float_op_ns"):
+        lines.append(steadiness(r["float_op_ns"]))
     for row in off:
         lines.append(f"| offline engine, {row['scenario']} ({row['duration_s']:g} s) | {row['wall_s']:.3f} s, {row['step_us']:.1f} µs/step | real time | "
                      f"{row['x_real_time']:.1f}× | ≥ 50× |")
@@ -538,6 +540,26 @@ def table(r: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def with_reference(fn: Callable[[], dict], times: list[float]) -> Callable[[], dict]:
+    """fn, with one float `a*b+c` timed (ns) into `times` before and after it: how fast the
+    machine itself was around each stage, since a shared machine slows down for minutes at a time."""
+    def run() -> dict:
+        times.append(1e9 * float_op_s())
+        try:
+            return fn()
+        finally:
+            times.append(1e9 * float_op_s())
+    return run
+
+
+def steadiness(reference: dict[str, list[float]]) -> str:
+    """The table row of the machine's own speed over the run (with_reference's times per stage)."""
+    slowest = max(reference, key=lambda name: max(reference[name]))
+    times = [t for ts in reference.values() for t in ts]
+    return (f"| the machine over the run: one float `a*b+c`, timed before and after each stage | {min(times):.1f}-{max(times):.1f} ns, "
+            f"the slowest around {slowest} | the fastest | {max(times) / min(times):.2f} | |")
+
+
 def run_stages(steps: list[tuple[str, Callable[[], dict]]], r: dict) -> list[str]:
     """Run each (name, benchmark) into r[name], with progress on stderr; the names that failed.
 
@@ -583,7 +605,9 @@ def main(argv: list[str] | None = None) -> int:
             ("sleep_floor", lambda: repeated(lambda k: sleep_floor(min(duration, 5.0)))),
             ("recorder", lambda: recorder(tmp, [10000, 20000, 30000, 40000, 50000, 60000], 2.0)),
         ]
-        failed = run_stages(steps, r)
+        reference: dict[str, list[float]] = {}
+        failed = run_stages([(name, with_reference(fn, reference.setdefault(name, []))) for name, fn in steps], r)
+        r["float_op_ns"] = reference
     r["load_end"] = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     (ROOT / "benchmarks" / "results.json").write_text(json.dumps(r, indent=2) + "\n")
     if failed:

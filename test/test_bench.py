@@ -135,3 +135,12 @@ def test_publish_waits_finds_the_wait_and_the_waker():
         sim_node-10      [001] d..2.   100.002000: sched_switch: prev_comm=sim_node prev_pid=10 prev_prio=49 prev_state=S ==> next_comm=swapper/1 next_pid=0 next_prio=120
 """.splitlines()
     assert publish_waits.analyse(trace) == [{"topic": "/joint_states", "took_us": 1350, "off_cpu_us": 1200, "woken_by": {"dds.shm.7003-11": 1}}]
+
+
+def test_the_machine_s_own_speed_is_timed_around_each_stage():
+    """make bench times one float op before and after every stage; the table row names the slowest stage."""
+    times: list[float] = []
+    assert suite.with_reference(lambda: {"x": 1}, times)() == {"x": 1}
+    assert len(times) == 2 and all(0.1 < t < 1e4 for t in times)
+    row = suite.steadiness({"offline": [20.0, 21.0], "graph": [22.0, 50.0], "recorder": [25.0, 24.0]})
+    assert "20.0-50.0 ns, the slowest around graph | the fastest | 2.50 |" in row
