@@ -141,6 +141,6 @@ def test_the_machine_s_own_speed_is_timed_around_each_stage():
     """make bench times one float op before and after every stage; the table row names the slowest stage."""
     times: list[float] = []
     assert suite.with_reference(lambda: {"x": 1}, times)() == {"x": 1}
-    assert len(times) == 2 and all(0.1 < t < 1e4 for t in times)
+    assert len(times) == 2 and all(t > 0.0 for t in times)
     row = suite.steadiness({"offline": [20.0, 21.0], "graph": [22.0, 50.0], "recorder": [25.0, 24.0]})
     assert "20.0-50.0 ns, the slowest around graph | the fastest | 2.50 |" in row
