@@ -129,7 +129,8 @@ class BatchRbfln:
         rest of phi is 0 (a free slot's exponent is -inf, a diverged lane's NaN, whose output is
         NaN through X anyway). In a sweep of the paper scenario about a third of the 40 x 500
         slots are active. Numpy's exp on all of them, the cut ones clamped to -PHI_CUTOFF, took
-        183 µs a step on such a mask, mostly because exp is slow near -700; gathered, 54 µs.
+        183 µs a step on such a mask (101 µs on as many values none of which is near -700: exp
+        is slow there); gathered, 54 µs.
         """
         u = self.used
         lanes = self.V.shape[0]
