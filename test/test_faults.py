@@ -423,10 +423,13 @@ def test_sim_restarted_mid_run_and_the_controllers_start_fresh(tmp_path):
     # A command of the first run still on its way when the sim was killed can reach the new sim, which
     # refuses it for its stamp ahead of the step (seen once: stamp 2.06 s at step 0). Such a stamp cannot
     # come from the second run, whose commands answer states the new sim has published; any other refusal
-    # fails the test.
-    refused = re.findall(r"rejected a message on (\S+): (\w+) \(", second_sim_log)
-    assert second_sim_log.count("rejected a message") == len(refused)
-    assert all((topic, reason) == (m.TOPIC_COMMAND, "future_stamp") for topic, reason in refused), second_sim_log
+    # fails the test. The refusals by reason are the new sim's own counts, in its last /diagnostics
+    # report (its log names one refusal a second at most), and they must add up to its log's total.
+    reports = [s for rec in BagReader(bag).messages(topics=[TOPIC_DIAGNOSTICS]) for s in decode(rec).status if s.name == "/sim_node"]
+    counts = {kv.key: int(kv.value) for kv in reports[-1].values if kv.key.startswith("rejected ")}
+    total = re.search(r"(\d+) command\(s\) rejected", second_sim_log)
+    assert counts["rejected total"] == (int(total[1]) if total else 0), (counts, second_sim_log)
+    assert counts["rejected total"] == counts.get(f"rejected {m.TOPIC_COMMAND} future_stamp", 0), counts
     first, second = {}, {}
     for topic, msgs in by_topic(bag).items():
         stamps = [x.clock.sec * 10**9 + x.clock.nanosec if topic == m.TOPIC_CLOCK else m.stamp_ns(x) for x in msgs]
