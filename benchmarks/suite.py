@@ -294,7 +294,7 @@ def run_steps(duration: float) -> int:
     """The steps of a stack run of `duration` sim seconds. A floor runs as many: a floor of 3000
     composed steps (half a second) read 3138 steps/s in one bench run and 5578-6719 in four
     runs by hand just after, so a short floor takes a passing stall of the machine for its rate."""
-    return round(duration / load_scenario(PAPER).sim.dt)
+    return load_scenario(PAPER, {"sim_node": {"duration": duration}}).sim.steps
 
 
 def floor_rate(executor: str, steps: int, composed: bool = False, with_sim: list[str] = (), bag: Path | None = None) -> dict:
