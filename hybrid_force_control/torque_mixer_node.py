@@ -4,6 +4,12 @@ Silent-controller policy: once one controller's torque for a stamp has waited pa
 (wall time) for the other's, the other controller counts as silent; its last torque is held for
 up to hold_steps steps, then its part is zero, until it answers again. While it is silent the
 mixer no longer waits for it. Both are reported on /diagnostics as a fault.
+
+Start-up: /joint_torque_command is advertised only once both torque subscriptions have matched
+a publisher. The sim steps only after its command subscription has matched the mixer, so its
+first state is never answered by a torque this node would miss (a volatile writer does not send
+what it wrote before a reader matched it, and in lockstep a lost first torque stalls the run
+until the sim's resend_period).
 """
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ from hybrid_force_control.timebase import ns_to_s, setup_realtime
 INPUTS = (m.TOPIC_TAU_P, m.TOPIC_TAU_F)
 SOURCES = ("position_controller", "force_controller")
 CHECK_PERIOD_S = 0.005  # s, how often waiting torques are checked against partner_timeout
+MATCH_PERIOD_S = 0.02  # s, how often the torque subscriptions are checked for a match at start-up
 
 
 class TorqueMixerNode(Node):
@@ -38,13 +45,26 @@ class TorqueMixerNode(Node):
         self.names = self.params.get(MixerConfig).joint_names
         self.diag = Diagnostics(self)
         self.reset()
-        self.pub = self.create_publisher(JointState, m.TOPIC_COMMAND, m.output_qos(self))
+        self.pub = None  # advertised by advertise(), once both inputs have matched a publisher
+        self.out_qos = m.output_qos(self)
         qos = m.input_qos(self)
         setup_realtime(self)
-        for i in range(2):
-            m.subscribe(self, JointState, INPUTS[i], functools.partial(self.arrived, i), qos)
-        self.create_timer(CHECK_PERIOD_S, self.cover_for_silent, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.subs = [m.subscribe(self, JointState, INPUTS[i], functools.partial(self.arrived, i), qos) for i in range(2)]
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.match_timer = self.create_timer(MATCH_PERIOD_S, self.advertise_when_matched, clock=steady)
+        self.create_timer(CHECK_PERIOD_S, self.cover_for_silent, clock=steady)
         self._reset_handle = on_clock_reset(self, self.on_new_run)
+
+    def advertise_when_matched(self) -> None:
+        if all(sub.get_publisher_count() > 0 for sub in self.subs):
+            self.advertise()
+
+    def advertise(self) -> None:
+        """Create the command publisher (once)."""
+        self.match_timer.cancel()
+        if self.pub is None:
+            self.pub = self.create_publisher(JointState, m.TOPIC_COMMAND, self.out_qos)
+            self.get_logger().info(f"both torque inputs matched; advertising {m.TOPIC_COMMAND}")
 
     def reset(self) -> None:
         period = m.seconds_to_ns(self.params.get(GuardParams).min_input_period)
@@ -112,6 +132,7 @@ class TorqueMixerNode(Node):
             del self.waiting_since[k]
         out = m.torque(t_ns, self.names, self.mixer.step(ns_to_s(t_ns), taus[0], taus[1]))
         self.last = (t_ns, out)
+        self.advertise()  # a no-op, unless a torque came before the timer saw the match
         self.pub.publish(out)
 
 

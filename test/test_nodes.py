@@ -153,6 +153,20 @@ def test_torque_mixer_sums_torques_of_the_same_stamp_only():
         assert cmd.stamps() == [DT_NS]
 
 
+def test_torque_mixer_advertises_its_command_once_both_torques_are_matched():
+    """No /joint_torque_command publisher while one controller's torque is unmatched: the sim,
+    which waits for that match, cannot step before the mixer hears both controllers."""
+    with processes(start("torque_mixer", PAPER)), probe() as p:
+        cmd = Inbox(p.node, JointState, m.TOPIC_COMMAND)
+        tp = p.node.create_publisher(JointState, m.TOPIC_TAU_P, m.QOS)
+        p.spin_until(lambda: tp.get_subscription_count() > 0, TIMEOUT, "the mixer to match /position_controller/torque")
+        p.spin_for(QUIET)
+        assert p.node.count_publishers(m.TOPIC_COMMAND) == 0 and cmd.sub.get_publisher_count() == 0
+        tf = p.node.create_publisher(JointState, m.TOPIC_TAU_F, m.QOS)
+        wait_matched(p, [tp, tf], [cmd])
+        assert p.node.count_publishers(m.TOPIC_COMMAND) == 1
+
+
 def stand_in_for_the_graph(p):
     """The probe subscribes and publishes where the controllers and the mixer would, so that a
     lone sim_node starts; ([two /joint_states inboxes], wrench inbox, command publisher)."""
@@ -225,6 +239,8 @@ rclpy.init()
 depths = {}
 for name in LOOP_NODES:
     node = node_classes()[name](cli_args=node_arguments(name, config, [f"mode:={mode}", "thread_priority:=0"]))
+    if name == "torque_mixer":
+        node.advertise()  # as it does once its torque inputs have matched
     depths.update({pub.topic_name: pub.qos_profile.depth for pub in node.publishers})
     node.destroy_node()
 rclpy.shutdown()
