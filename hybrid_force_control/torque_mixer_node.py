@@ -60,11 +60,10 @@ class TorqueMixerNode(Node):
             self.advertise()
 
     def advertise(self) -> None:
-        """Create the command publisher (once)."""
+        """Create the command publisher."""
         self.match_timer.cancel()
-        if self.pub is None:
-            self.pub = self.create_publisher(JointState, m.TOPIC_COMMAND, self.out_qos)
-            self.get_logger().info(f"both torque inputs matched; advertising {m.TOPIC_COMMAND}")
+        self.pub = self.create_publisher(JointState, m.TOPIC_COMMAND, self.out_qos)
+        self.get_logger().info(f"both torque inputs matched; advertising {m.TOPIC_COMMAND}")
 
     def reset(self) -> None:
         period = m.seconds_to_ns(self.params.get(GuardParams).min_input_period)
@@ -132,7 +131,8 @@ class TorqueMixerNode(Node):
             del self.waiting_since[k]
         out = m.torque(t_ns, self.names, self.mixer.step(ns_to_s(t_ns), taus[0], taus[1]))
         self.last = (t_ns, out)
-        self.advertise()  # a no-op, unless a torque came before the timer saw the match
+        if self.pub is None:  # a torque came before the timer saw the match
+            self.advertise()
         self.pub.publish(out)
 
 
