@@ -5,10 +5,13 @@ force_controller, torque_mixer and, when a bag is asked for, mcap_recorder), bui
 graph's start order in one rclpy context. Each node gets, as its own `cli_args`, exactly the
 ROS arguments its process would get in the separate-process graph (graph.node_arguments):
 `--ros-args --params-file CONFIG -p NODE:KEY:=VALUE`, so rclpy loads the same parameter file,
-the same overrides win, and the node names and topics are the same. Messages still go through
-the middleware (rclpy has no intra-process path), but no process boundary and one executor
-loop instead of five. In lockstep the executor spins every node but the recorder, whose
-messages a timer takes in batches (_take_in_batches).
+the same overrides win, and the node names and topics are the same. One executor loop instead
+of five, and no middleware between the nodes: they hand each other the graph's messages within
+the process (hybrid_force_control.intraprocess, what rclcpp's intra-process communication is to
+C++ nodes), and publish to the middleware only for subscribers in other processes. In lockstep
+the executor spins every node but the recorder: the graph's messages reach its writer at their
+publish, and what it takes from the middleware (/rosout, /parameter_events, /diagnostics,
+/clock) a timer takes in batches (_take_in_batches).
 
 The sim ends the run (stop_at_end); the recorder then takes what is still queued and
 finalizes the bag, as it does on SIGINT when it is a process of its own. SIGINT or SIGTERM
@@ -24,7 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from hybrid_force_control import intraprocess
 from hybrid_force_control.graph import LOOP_NODES, mode_environment, node_arguments, run_overrides
+from hybrid_force_control.messages import TOPIC_CLOCK, TOPIC_TYPES
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import take_waiting
 
@@ -212,6 +217,7 @@ def run_composed(
     started = time.monotonic()
     try:
         rclpy.init(args=_logging_arguments(logs), context=context, signal_handler_options=SignalHandlerOptions.NO)
+        hub = intraprocess.install(context, set(TOPIC_TYPES) - {TOPIC_CLOCK})
         for name, cli_args in args.items():
             if interrupted.is_set():
                 raise KeyboardInterrupt
@@ -229,10 +235,13 @@ def run_composed(
                 spinner.add_node(node)
         if batched:
             _take_in_batches(monitor.node, recorder)
+        hub.attach(spinner, monitor.node, failed=lambda: sim.done.done() or sim.done.set_result(1))
         # The EventsExecutor returns only once the future is done, whatever the timeout, while
         # callbacks keep coming; the slices matter for the SingleThreadedExecutor.
         while not sim.done.done():
             spinner.spin_until_future_complete(sim.done, timeout_sec=SPIN_SLICE_S)
+        if hub.error is not None:
+            raise hub.error
         ended = time.monotonic()
         if monitor.stepping_since is not None:
             result.stepping_s = ended - monitor.stepping_since
@@ -260,6 +269,7 @@ def run_composed(
         for node in reversed(list(nodes.values())):
             node.destroy_node()
         rclpy.try_shutdown(context=context)
+        intraprocess.uninstall(context)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         for k, v in saved_environment.items():

@@ -12,6 +12,7 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from hybrid_force_control import intraprocess
 from hybrid_force_control import messages as m
 from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.diagnostics import Diagnostics
@@ -35,8 +36,8 @@ class ForceControllerNode(Node):
         self.diag = Diagnostics(self)
         self.reset()
         out = m.output_qos(self)
-        self.pub = self.create_publisher(JointState, m.TOPIC_TAU_F, out)
-        self.state_pub = self.create_publisher(JointState, m.TOPIC_FORCE_STATE, out)
+        self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_TAU_F, out)
+        self.state_pub = intraprocess.create_publisher(self, JointState, m.TOPIC_FORCE_STATE, out)
         qos = m.input_qos(self)
         setup_realtime(self)
         for i, kind in enumerate((JointState, WrenchStamped)):

@@ -7,7 +7,9 @@ unless they are listed in `topics`, and adapts its request to the publishers' of
 reliable unless a publisher is best effort, transient local only if every publisher is.
 Messages are taken with raw=True and written unchanged: log_time is the time the middleware
 received the message (its received_timestamp; time.time_ns() at the callback under an executor
-that gives no message info), publish_time the publisher's source timestamp. The bag is
+that gives no message info), publish_time the publisher's source timestamp; in composed mode
+the graph's messages come from their publish within the process (intraprocess), and both
+times are that publish's. The bag is
 finalized on SIGINT and SIGTERM, after the messages already queued are written.
 
 The process takes its messages in batches: after each wake-up it waits BATCH_S, then takes
@@ -38,6 +40,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
 from rclpy.subscription import Subscription
 
+from hybrid_force_control import intraprocess
 from hybrid_force_control.bag import BagError, BagWriter, message_class, qos_profiles_yaml
 from hybrid_force_control.config import RecorderConfig
 from hybrid_force_control.params import ConfigError
@@ -102,14 +105,14 @@ class McapRecorder(Node):
             except BagError as exc:
                 self._ignore(name, str(exc))
                 continue
-            self._recorded[name] = self.create_subscription(
-                msg_type,
-                name,
-                functools.partial(self._on_message, name),
-                self._request_qos(offers),
-                raw=True,
-                event_callbacks=SubscriptionEventCallbacks(message_lost=functools.partial(self._on_lost, name)),
-            )
+            events = SubscriptionEventCallbacks(message_lost=functools.partial(self._on_lost, name))
+            hub = intraprocess.hub_of(self)
+            if hub is not None and hub.carries(name):  # composed: written from each publish
+                self._recorded[name] = hub.record(self, msg_type, name, functools.partial(self._on_local, name),
+                                                  self._request_qos(offers), event_callbacks=events)
+            else:
+                self._recorded[name] = self.create_subscription(msg_type, name, functools.partial(self._on_message, name),
+                                                                self._request_qos(offers), raw=True, event_callbacks=events)
             new.append(name)
             self.get_logger().info(f"subscribed to {name} [{types[0]}]")
         return new
@@ -134,6 +137,10 @@ class McapRecorder(Node):
             return
         self.last_message_at = time.monotonic()
         self.writer.write(topic, data, info.get("received_timestamp") or time.time_ns(), info.get("source_timestamp") or None)
+
+    def _on_local(self, topic: str, data: bytes) -> None:
+        """A message from a publisher of this process (intraprocess): log and publish time are now."""
+        self._on_message(topic, data, {})
 
     def _on_lost(self, topic: str, event: QoSMessageLostInfo) -> None:
         self.lost[topic] = self.lost.get(topic, 0) + event.total_count_change

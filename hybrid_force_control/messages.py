@@ -25,6 +25,7 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from hybrid_force_control import intraprocess
 from hybrid_force_control.force import ForceState
 from hybrid_force_control.guard import GuardParams, check_joint_message, check_values
 from hybrid_force_control.timebase import realtime, stamp_to_ns
@@ -323,7 +324,7 @@ def subscribe(node, kind: type, topic: str, callback: Callable[[Any], None], qos
             return
         callback(msg)
 
-    return node.create_subscription(kind, topic, on_data, qos, raw=True)
+    return intraprocess.create_subscription(node, kind, topic, on_data, qos)
 
 
 TOPIC_TYPES = {  # the graph's topics and the types of their messages

@@ -7,6 +7,7 @@ from typing import Any
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from hybrid_force_control import intraprocess
 from hybrid_force_control import messages as m
 from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
@@ -25,7 +26,7 @@ class PositionControllerNode(Node):
         self.names = self.controller.config.joint_names
         self.diag = Diagnostics(self)
         self.reset()
-        self.pub = self.create_publisher(JointState, m.TOPIC_TAU_P, m.output_qos(self))
+        self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_TAU_P, m.output_qos(self))
         m.subscribe(self, JointState, m.TOPIC_JOINT_STATES, self.on_state, m.input_qos(self))
         setup_realtime(self)
         self._reset_handle = on_clock_reset(self, self.on_new_run)

@@ -22,6 +22,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from hybrid_force_control import intraprocess
 from hybrid_force_control import messages as m
 from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
@@ -62,7 +63,7 @@ class TorqueMixerNode(Node):
     def advertise(self) -> None:
         """Create the command publisher."""
         self.match_timer.cancel()
-        self.pub = self.create_publisher(JointState, m.TOPIC_COMMAND, self.out_qos)
+        self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_COMMAND, self.out_qos)
         self.get_logger().info(f"both torque inputs matched; advertising {m.TOPIC_COMMAND}")
 
     def reset(self) -> None:

@@ -33,6 +33,7 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from hybrid_force_control import intraprocess
 from hybrid_force_control import messages as m
 from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.diagnostics import Diagnostics
@@ -76,21 +77,22 @@ class SimNode(Node):
         out = m.output_qos(self)
         self.pubs = {
             m.TOPIC_CLOCK: self.create_publisher(Clock, m.TOPIC_CLOCK, out),
-            m.TOPIC_JOINT_STATES: self.create_publisher(JointState, m.TOPIC_JOINT_STATES, out),
-            m.TOPIC_WRENCH: self.create_publisher(WrenchStamped, m.TOPIC_WRENCH, out),
-            m.TOPIC_EE_POSE: self.create_publisher(PoseStamped, m.TOPIC_EE_POSE, out),
+            m.TOPIC_JOINT_STATES: intraprocess.create_publisher(self, JointState, m.TOPIC_JOINT_STATES, out),
+            m.TOPIC_WRENCH: intraprocess.create_publisher(self, WrenchStamped, m.TOPIC_WRENCH, out),
+            m.TOPIC_EE_POSE: intraprocess.create_publisher(self, PoseStamped, m.TOPIC_EE_POSE, out),
         }
         self.command_sub = m.subscribe(self, JointState, m.TOPIC_COMMAND, self.on_command, m.input_qos(self))
         setup_realtime(self)
         # The watchdog watches the controllers' torques too, to say who is silent. Their
         # subscriptions belong to a node of their own, /sim_node/watchdog, that no executor spins:
         # the middleware keeps the newest torque of each (depth 1), and silent_node() takes it
-        # only when a command is missing, instead of two wake-ups and callbacks every step.
+        # only when a command is missing, instead of two wake-ups and callbacks every step. In
+        # composed mode the torques come within the process (intraprocess): each is one call here.
         self.answered: dict[str, int] = {"position_controller": -1, "force_controller": -1}
         self.watch = rclpy.create_node("watchdog", namespace="/sim_node", context=self.context, start_parameter_services=False)
         for topic, who in ((m.TOPIC_TAU_P, "position_controller"), (m.TOPIC_TAU_F, "force_controller")):
-            self.watch.create_subscription(JointState, topic, lambda data, who=who: self.answered.__setitem__(who, m.cdr_stamp_ns(data)),
-                                           WATCH_QOS, raw=True)
+            intraprocess.create_subscription(self.watch, JointState, topic,
+                                             lambda data, who=who: self.answered.__setitem__(who, m.cdr_stamp_ns(data)), WATCH_QOS)
         self.latest: tuple[int, np.ndarray] | None = None  # realtime: (stamp, tau) of the newest command
         self.published_at = 0.0  # monotonic s of the last state publication (lockstep)
         self.step_published_at = 0.0  # monotonic s of the current step's first publication

@@ -135,8 +135,9 @@ SIGINT_RUN_S = 100.0  # s of sim time: even a fast run (thousands of steps/s) is
 SIGINT_HOLD = ("--set", "position_controller.y_d_rate=0.0")
 
 
-def interrupt_run(argv: Sequence[str], logs: Path, after_s: float) -> int:
-    """Start a run (argv), SIGINT it after_s after a log under logs says "graph connected"; its exit status."""
+def interrupt_run(argv: Sequence[str], logs: Path, after_s: float, while_running: Callable[[], None] | None = None) -> int:
+    """Start a run (argv), SIGINT it after_s after a log under logs says "graph connected" (and
+    while_running(), if given, has returned); its exit status."""
     proc = subprocess.Popen(list(argv), env=ros_environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         end = time.monotonic() + 120
@@ -145,6 +146,8 @@ def interrupt_run(argv: Sequence[str], logs: Path, after_s: float) -> int:
             assert proc.poll() is None, proc.stderr.read()
             time.sleep(0.1)
         time.sleep(after_s)
+        if while_running is not None:
+            while_running()
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
     finally:

@@ -10,12 +10,13 @@ import json
 import pytest
 import yaml
 from mcap.reader import make_reader
+from sensor_msgs.msg import JointState
 
 from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagReader, decode
 from hybrid_force_control.composed import EXECUTORS, LOG_FILE
 from hybrid_force_control.config import read_parameter_file
-from rosutil import SIGINT_HOLD, SIGINT_RUN_S, interrupt_run
+from rosutil import SIGINT_HOLD, SIGINT_RUN_S, Inbox, interrupt_run, probe
 from test_graph import GRAPH_TOPICS, HFC, PAPER, REALTIME_SOFT, by_topic, count_of, hfc
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
@@ -54,9 +55,17 @@ def test_composed_lockstep_bag_equals_offline_bag(tmp_path, offline, executor):
     assert json.loads(r.stdout) == offline["metrics"]
     # Like the graph's recorder: rosout, parameter events and diagnostics are in the bag too.
     assert set(GRAPH_TOPICS) | {"/rosout", "/parameter_events", "/diagnostics"} <= set(got)
-    # Like the graph's recorder, too: publish_time is the publisher's source timestamp, log_time the middleware's receive time.
+    # The graph's topics reach the recorder within the process (intraprocess): each message is
+    # written at its publish, which is its log and its publish time, in the order published.
     records = list(BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES, m.TOPIC_COMMAND]))
-    assert all(0 < r.publish_time_ns < r.log_time_ns < r.publish_time_ns + 10**9 for r in records)
+    assert all(0 < r.publish_time_ns == r.log_time_ns for r in records)
+    assert [(r.topic, m.cdr_stamp_ns(r.data)) for r in records] == [
+        (topic, k * 1_000_000) for k in range(STEPS) for topic in (m.TOPIC_JOINT_STATES, m.TOPIC_COMMAND)
+    ]
+    # What comes through the middleware, like the graph's recorder: publish_time is the publisher's
+    # source timestamp, log_time the middleware's receive time.
+    diagnostics = list(BagReader(bag).messages(topics=["/diagnostics"]))
+    assert diagnostics and all(0 < r.publish_time_ns < r.log_time_ns < r.publish_time_ns + 10**9 for r in diagnostics)
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
     assert {t: counts[t] for t in GRAPH_TOPICS} == {t: count_of(t, STEPS) for t in GRAPH_TOPICS}
@@ -109,3 +118,34 @@ def test_sigint_ends_the_run_and_leaves_a_readable_bag(tmp_path):
     states = [m.stamp_ns(decode(r)) for r in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]
     assert 0 < len(states) < round(SIGINT_RUN_S * 1000)
     assert states == [k * 1_000_000 for k in range(len(states))]
+
+
+def test_another_process_sees_the_composed_topics_and_cannot_publish_into_them(tmp_path):
+    """The nodes hand each other their messages within the process (intraprocess); a subscriber
+    in another process still gets them from the middleware, the same messages the bag has. A
+    publisher in another process on one of the graph's topics is not heard, and the log says so."""
+    bag = tmp_path / "watched"
+    seen: list = []
+
+    def watch_and_intrude() -> None:
+        with probe("composed_watcher") as p:
+            states = Inbox(p.node, JointState, m.TOPIC_JOINT_STATES)
+            intruder = p.node.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)
+            p.spin_until(lambda: len(states.msgs) >= 200, 30.0, "states from the composed run")
+            for _ in range(20):
+                intruder.publish(JointState(name=["joint1", "joint2"], effort=[1.0e3, 1.0e3]))
+                p.spin_for(0.05)
+            seen.extend(states.msgs)
+
+    status = interrupt_run([*HFC, "run", str(PAPER["pd"]), "--composed", "--bag", str(bag), "--duration", str(SIGINT_RUN_S), *SIGINT_HOLD],
+                           tmp_path / "watched.logs", 0.0, watch_and_intrude)
+    assert status == 130
+    recorded = {m.stamp_ns(s): s for s in by_topic(bag)[m.TOPIC_JOINT_STATES]}
+    stamps = [m.stamp_ns(s) for s in seen]
+    assert stamps == list(range(stamps[0], stamps[0] + 1_000_000 * len(stamps), 1_000_000)), "a gap or a repeat"
+    assert all(list(s.position) == list(recorded[m.stamp_ns(s)].position) for s in seen)
+    assert all(list(s.velocity) == list(recorded[m.stamp_ns(s)].velocity) for s in seen)
+    log = (tmp_path / "watched.logs" / LOG_FILE).read_text()
+    assert f"{m.TOPIC_COMMAND} has a publisher in another process" in log
+    # The intruder's 1000 N m never reached the arm (paper_pd peaks at 618 N m, offline): the torques stayed the mixer's.
+    assert max(abs(t) for s in recorded.values() for t in s.effort) < 1.0e3
