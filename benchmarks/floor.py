@@ -13,6 +13,9 @@ what is left is rclpy, serialisation and DDS, the floor that the stack's own rat
 
     floor.py run [--steps N] [--composed] [--executor single|events] [--recorder] [--with-sim mixer] [--bag PATH]   # prints JSON
 
+--composed runs every role in one process, where they hand each other their messages as the
+stack's composed nodes do (hybrid_force_control.intraprocess; a subscriber in another process
+would still get them through the middleware).
 The nodes spin the executor the stack's nodes use (events: the EventsExecutor, always with a
 finite timeout); the recorder a SingleThreadedExecutor that takes its messages in batches, like
 the stack's recorder. --with-sim mixer runs the mixer in the sim's process, the floor of `hfc run
@@ -42,8 +45,16 @@ def build(role: str, context, steps: int, done):
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
+    from hybrid_force_control import intraprocess
     from hybrid_force_control import messages as m
     from sim_node.simulator import SimParams
+
+    # As the stack's nodes make theirs: within the hub of a composed floor, through the middleware otherwise.
+    def create_publisher(kind, topic, qos, node_=None):
+        return intraprocess.create_publisher(node_ or node, kind, topic, qos)
+
+    def create_subscription(kind, topic, callback, qos, node_=None):
+        return intraprocess.create_subscription(node_ or node, kind, topic, callback, qos)
 
     node = Node(f"floor_{role}", context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
     clock_at = SimParams().clock_at
@@ -53,11 +64,11 @@ def build(role: str, context, steps: int, done):
     zeros, state_zeros = (0.0, 0.0), [0.0] * len(m.STATE_NAMES)
     # Messages go as the stack sends them: built as CDR bytes, taken raw, read for the stamp only.
     if role == "position":
-        pub = node.create_publisher(JointState, m.TOPIC_TAU_P, qos)
-        node.create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda data: pub.publish(m.torque(m.cdr_stamp_ns(data), names, zeros)), qos, raw=True)
+        pub = create_publisher(JointState, m.TOPIC_TAU_P, qos)
+        create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda data: pub.publish(m.torque(m.cdr_stamp_ns(data), names, zeros)), qos)
     elif role == "force":
-        pub = node.create_publisher(JointState, m.TOPIC_TAU_F, qos)
-        state_pub = node.create_publisher(JointState, m.TOPIC_FORCE_STATE, qos)
+        pub = create_publisher(JointState, m.TOPIC_TAU_F, qos)
+        state_pub = create_publisher(JointState, m.TOPIC_FORCE_STATE, qos)
         pending: dict = {}
 
         def take(kind: str, data: bytes) -> None:
@@ -68,10 +79,10 @@ def build(role: str, context, steps: int, done):
                 pub.publish(m.torque(t_ns, names, zeros))
                 state_pub.publish(m.joint_state_cdr(t_ns, m.STATE_NAMES, state_zeros, (), ()))
 
-        node.create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda data: take("q", data), qos, raw=True)
-        node.create_subscription(WrenchStamped, m.TOPIC_WRENCH, lambda data: take("f", data), qos, raw=True)
+        create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda data: take("q", data), qos)
+        create_subscription(WrenchStamped, m.TOPIC_WRENCH, lambda data: take("f", data), qos)
     elif role == "mixer":
-        pub = node.create_publisher(JointState, m.TOPIC_COMMAND, qos)
+        pub = create_publisher(JointState, m.TOPIC_COMMAND, qos)
         halves: set = set()
 
         def pair(data: bytes) -> None:
@@ -82,15 +93,19 @@ def build(role: str, context, steps: int, done):
             else:
                 halves.add(t_ns)
 
-        node.create_subscription(JointState, m.TOPIC_TAU_P, pair, qos, raw=True)
-        node.create_subscription(JointState, m.TOPIC_TAU_F, pair, qos, raw=True)
+        create_subscription(JointState, m.TOPIC_TAU_P, pair, qos)
+        create_subscription(JointState, m.TOPIC_TAU_F, pair, qos)
     elif role == "recorder":
         for topic, kind in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState), (m.TOPIC_WRENCH, WrenchStamped),
                             (m.TOPIC_EE_POSE, PoseStamped), (m.TOPIC_TAU_P, JointState), (m.TOPIC_TAU_F, JointState),
                             (m.TOPIC_FORCE_STATE, JointState), (m.TOPIC_COMMAND, JointState)):
-            node.create_subscription(kind, topic, lambda _msg: None, qos, raw=True)
+            hub = intraprocess.hub_of(node)
+            if hub is not None and topic in hub.topics:  # as the stack's recorder: written at each publish
+                hub.record(node, kind, topic, lambda _data: None, qos)
+            else:
+                node.create_subscription(kind, topic, lambda _msg: None, qos, raw=True)
     elif role == "sim":
-        pubs = {t: node.create_publisher(k, t, qos) for t, k in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState),
+        pubs = {t: create_publisher(k, t, qos) for t, k in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState),
                                                                   (m.TOPIC_WRENCH, WrenchStamped), (m.TOPIC_EE_POSE, PoseStamped))}
         state = {"k": 0, "t0": None}
         # The stack's sim watches both torques from a node that no executor spins (sim_node.node.WATCH_QOS).
@@ -98,7 +113,7 @@ def build(role: str, context, steps: int, done):
 
         node.watch = Node("watchdog", namespace="/floor_sim", context=context, start_parameter_services=False)  # type: ignore[attr-defined]
         for topic in (m.TOPIC_TAU_P, m.TOPIC_TAU_F):
-            node.watch.create_subscription(JointState, topic, lambda _data: None, WATCH_QOS, raw=True)  # type: ignore[attr-defined]
+            create_subscription(JointState, topic, lambda _data: None, WATCH_QOS, node.watch)  # type: ignore[attr-defined]
 
         def publish(k: int) -> None:
             t_ns = k * 1_000_000
@@ -120,7 +135,7 @@ def build(role: str, context, steps: int, done):
                 return
             publish(k)
 
-        node.create_subscription(JointState, m.TOPIC_COMMAND, command, qos, raw=True)
+        create_subscription(JointState, m.TOPIC_COMMAND, command, qos)
         seen = {"k": -1}
 
         def resend() -> None:  # a step lost while discovery settles is published again
@@ -150,19 +165,27 @@ def executor_of(name: str, context):
     return SingleThreadedExecutor(context=context)
 
 
-def spin(roles: list[str], executor: str, steps: int, recorder: bool) -> float | None:
-    """Run the roles in this process until the sim (if here) finishes; its steps/s, or None."""
+def spin(roles: list[str], executor: str, steps: int, recorder: bool, composed: bool = False) -> float | None:
+    """Run the roles in this process until the sim (if here) finishes; its steps/s, or None.
+    composed: every role is here, and they hand each other their messages in the process, as
+    `hfc run --composed` does (hybrid_force_control.intraprocess)."""
     import rclpy
     from rclpy.task import Future
+
+    from hybrid_force_control import intraprocess
+    from hybrid_force_control import messages as m
 
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
         done = Future()
+        hub = intraprocess.install(context, set(m.TOPIC_TYPES) - {m.TOPIC_CLOCK}) if composed else None
         nodes = {r: build(r, context, steps, done) for r in roles}
         ex = executor_of(executor, context)
         for n in nodes.values():
             ex.add_node(n)
+        if hub is not None:
+            hub.attach(ex, nodes["sim"], failed=lambda: done.done() or done.set_result(0.0))
         if "sim" in nodes:
             sim = nodes["sim"]
             expected = 2 + (1 if recorder else 0)  # /joint_states readers: position, force (+ recorder)
@@ -177,6 +200,8 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool) -> float |
             sim.publish_first()
             while not done.done():  # finite timeouts: see hybrid_force_control.ros_params.spin_until
                 ex.spin_until_future_complete(done, timeout_sec=3600.0)
+            if hub is not None and hub.error is not None:
+                raise hub.error
             return done.result()
         if roles == ["recorder"]:  # as the stack's recorder process takes its messages
             from hybrid_force_control.mcap_recorder_node import take_batch
@@ -188,6 +213,7 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool) -> float |
         return None
     finally:
         rclpy.try_shutdown(context=context)
+        intraprocess.uninstall(context)
 
 
 def run(steps: int, composed: bool, executor: str, recorder: bool, with_sim: tuple[str, ...] = (), bag: str | None = None) -> float:
@@ -198,7 +224,7 @@ def run(steps: int, composed: bool, executor: str, recorder: bool, with_sim: tup
     recorder = recorder or bag is not None
     roles = [r for r in ROLES if recorder or r != "recorder"]
     if composed:
-        return spin(roles, executor, steps, recorder)
+        return spin(roles, executor, steps, recorder, composed=True)
     env = ros_environment()
     # The stack's recorder spins a SingleThreadedExecutor whatever the nodes use; so does the floor's.
     procs = [subprocess.Popen([sys.executable, __file__, "role", r, "--executor", "single" if r == "recorder" else executor], env=env)
