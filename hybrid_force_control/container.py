@@ -5,7 +5,10 @@
 What a component container is to rclcpp nodes: the nodes are the same classes that their own
 executables run, each still a node of its own with its own name, parameters and topics, but
 one process spins them all on one EventsExecutor. Messages between them still go through the
-middleware, but without a process boundary, so that hop costs far less (README "Performance"
+middleware (not through composed mode's intraprocess hub: the recorder in its own process
+subscribes to every topic, so each message goes to the middleware anyway, and rclpy gives the
+group's readers no way to skip their own process's copy), but without a process boundary, so
+that hop costs far less (README "Performance"
 gives the lockstep rate with and without sim_node and torque_mixer together). Every ROS argument applies
 to every node in the process, so overrides are node-qualified (`-p sim_node:dt:=0.002`), as
 `hfc run` writes them. The recorder is not one of them: it keeps a process of its own.
