@@ -2,8 +2,9 @@
 
 What rclcpp's intra-process communication is to C++ nodes, for `hfc run --composed`: a message
 that a node of the process publishes on one of the hub's topics (composed mode: the graph's
-topics of messages.TOPIC_TYPES but /clock, which rclpy's time source reads) is handed, as the same CDR bytes, to the callbacks of the process's own subscriptions to
-that topic, and to the recorder's writer, without a publish to the middleware or a take from it.
+topics of messages.TOPIC_TYPES but /clock, which rclpy's time source reads) is handed, as the
+same CDR bytes, to the callbacks of the process's own subscriptions to that topic, and to the
+recorder's writer, without a publish to the middleware or a take from it.
 In a composed lockstep run those were most of a step's cost: 7 publishes and 6 takes a step,
 and the recorder's takes of the 7 messages (README "Performance").
 
@@ -22,9 +23,9 @@ executor's timers run between them: never from within publish(), which would run
 before the publisher's callback has finished. The recorder's writer is called at once, from
 publish(), with the time of the publish as the message's log and publish time.
 
-    hub = intraprocess.install(context)   # before the nodes are built
-    hub.attach(executor)                  # before spinning
-    intraprocess.uninstall(context)
+    hub = intraprocess.install(context, topics)     # before the nodes are built
+    hub.attach(executor, host_node, failed)         # before spinning
+    intraprocess.uninstall(context)                 # after the nodes are destroyed
 """
 from __future__ import annotations
 
@@ -102,7 +103,8 @@ class IntraProcess:
         self._warned: set[str] = set()
 
     def carries(self, topic: str) -> bool:
-        return any(p.topic == topic for p in self.publishers)
+        """True once a publisher of the process on topic goes through the hub."""
+        return self._local_publishers(topic) > 0
 
     def publisher(self, pub, topic: str) -> LocalPublisher:
         local = LocalPublisher(self, pub, topic)

@@ -9,8 +9,8 @@ Messages are taken with raw=True and written unchanged: log_time is the time the
 received the message (its received_timestamp; time.time_ns() at the callback under an executor
 that gives no message info), publish_time the publisher's source timestamp; in composed mode
 the graph's messages come from their publish within the process (intraprocess), and both
-times are that publish's. The bag is
-finalized on SIGINT and SIGTERM, after the messages already queued are written.
+times are that publish's. The bag is finalized on SIGINT and SIGTERM, after the messages
+already queued are written.
 
 The process takes its messages in batches: after each wake-up it waits BATCH_S, then takes
 everything queued. The SingleThreadedExecutor rebuilds its wait set of every entity of the node

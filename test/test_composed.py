@@ -147,5 +147,5 @@ def test_another_process_sees_the_composed_topics_and_cannot_publish_into_them(t
     assert all(list(s.velocity) == list(recorded[m.stamp_ns(s)].velocity) for s in seen)
     log = (tmp_path / "watched.logs" / LOG_FILE).read_text()
     assert f"{m.TOPIC_COMMAND} has a publisher in another process" in log
-    # The intruder's 1000 N m never reached the arm (paper_pd peaks at 618 N m, offline): the torques stayed the mixer's.
-    assert max(abs(t) for s in recorded.values() for t in s.effort) < 1.0e3
+    # The intruder's commands (stamp 0) never reached the sim: it would have rejected them as stale, and said so.
+    assert f"rejected a message on {m.TOPIC_COMMAND}" not in log
