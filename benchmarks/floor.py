@@ -31,6 +31,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 ROLES = ("recorder", "position", "force", "mixer", "sim")
@@ -170,17 +171,28 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool, composed: 
     composed: every role is here, and they hand each other their messages in the process, as
     `hfc run --composed` does (hybrid_force_control.intraprocess)."""
     import rclpy
+    from rclpy.clock import Clock, ClockType
+    from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
 
     from hybrid_force_control import intraprocess
     from hybrid_force_control import messages as m
 
+    # The processes without the sim run until run() stops them with SIGTERM. As the stack's nodes
+    # do (ros_params.run_node), a signal there only ends the loop, and the nodes are destroyed
+    # before the context shuts down: shut down by rclpy's own handlers, each such process left its
+    # middleware's shared-memory segment in /dev/shm. The sim's process ends by itself.
     context = rclpy.Context()
-    rclpy.init(context=context)
+    own_end = "sim" in roles
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.ALL if own_end else SignalHandlerOptions.NO)
+    stop, stopped = threading.Event(), Future()
+    previous = {} if own_end else {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    nodes: dict = {}
     try:
         done = Future()
         hub = intraprocess.install(context, set(m.TOPIC_TYPES) - {m.TOPIC_CLOCK}) if composed else None
-        nodes = {r: build(r, context, steps, done) for r in roles}
+        for r in roles:
+            nodes[r] = build(r, context, steps, done)
         ex = executor_of(executor, context)
         for n in nodes.values():
             ex.add_node(n)
@@ -206,14 +218,22 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool, composed: 
         if roles == ["recorder"]:  # as the stack's recorder process takes its messages
             from hybrid_force_control.mcap_recorder_node import take_batch
 
-            while context.ok():
+            while not stop.is_set():
                 take_batch(ex, nodes["recorder"])
-        while context.ok():
-            ex.spin_until_future_complete(Future(), timeout_sec=3600.0)
+            return None
+        # A timer looks at stop between callbacks (see ros_params.spin_until).
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        next(iter(nodes.values())).create_timer(0.05, lambda: stop.is_set() and not stopped.done() and stopped.set_result(True), clock=steady)
+        while not stopped.done():
+            ex.spin_until_future_complete(stopped, timeout_sec=3600.0)
         return None
     finally:
+        for node in nodes.values():
+            node.destroy_node()
         rclpy.try_shutdown(context=context)
         intraprocess.uninstall(context)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def run(steps: int, composed: bool, executor: str, recorder: bool, with_sim: tuple[str, ...] = (), bag: str | None = None) -> float:
