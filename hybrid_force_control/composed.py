@@ -34,17 +34,21 @@ from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import take_waiting
 
 # The default executor, measured with benchmarks/composed_executors.py on this project's 2-core
-# machine (shared, load average 0.6-1.0 during the measurement): paper scenario
-# config/paper_rbfln_hji.yaml, 10 s, 10 000 lockstep steps, steps/s, median (range) of 3 runs:
+# machine (shared, load average 0.6-0.8 during the measurement): paper scenario
+# config/paper_rbfln_hji.yaml, 10 s, 10 000 lockstep steps, steps/s, median (range) of 3 runs,
+# with the nodes' messages handed over within the process (intraprocess):
 #   executor                       no bag              --bag (recorder in the loop)
-#   events  (EventsExecutor)       6046 (4264-6107)    3744 (3616-3780)
-#   single  (SingleThreaded)        680 (654-715)       422 (385-436)
-# The EventsExecutor is about 9x faster either way. With either, the recorded bag equals the offline
-# engine's message for message (test/test_composed.py). The SingleThreadedExecutor rebuilds its
-# wait set of every entity of the five nodes (parameter services, /clock subscriptions, timers)
-# at every wait, which in lockstep is nearly every callback; the EventsExecutor is woken per
-# event. The SingleThreadedExecutor has also missed wake-ups (see ros_params.take_waiting): in an
-# earlier measurement a command once sat unseen until the sim's resend_period (0.5 s) ran out.
+#   events  (EventsExecutor)       6421 (6368-6532)    4798 (4649-4900)
+#   single  (SingleThreaded)       3979 (3888-4074)    3297 (3278-3341)
+# The EventsExecutor is 1.5-1.6x faster. With either, the recorded bag equals the offline engine's
+# message for message (test/test_composed.py). The SingleThreadedExecutor rebuilds its wait set
+# of every entity of the five nodes (parameter services, /clock subscriptions, timers) at every
+# wait; the hub's tasks hand out up to 64 messages per wait, but its timers and the middleware's
+# topics (/clock, /rosout, /parameter_events, /diagnostics) still wake it. Before the hub, when it
+# also woke for each of the graph's messages, it ran 680 and 422 steps/s against the
+# EventsExecutor's 6046 and 3744 (the same measurement). The SingleThreadedExecutor has also
+# missed wake-ups (see ros_params.take_waiting): in an earlier measurement a command once sat
+# unseen until the sim's resend_period (0.5 s) ran out.
 EXECUTORS = ("events", "single")
 DEFAULT_EXECUTOR = "events"
 SPIN_SLICE_S = 0.1  # s of wall time between progress reports, and per spin call of the SingleThreadedExecutor
