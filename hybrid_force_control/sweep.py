@@ -54,6 +54,14 @@ class Ranges:
     friction_factor: tuple = (0.0, 3.0)  # x the config's joint friction
 
 
+# The default batch width's limit. A batch's step costs about 0.5 ms whatever its width, plus
+# 1.4 µs a lane (README "What limits each figure"), so wider batches cost less per run: `hfc sweep
+# --runs 1000` (three controllers, 2 workers) took 47.3 s in batches of 250 and 31.8 s in batches
+# of 500, with the same sweep.csv byte for byte. A batch keeps four signals of every lane at every
+# step, 26 bytes: 130 MB per worker for 500 lanes of a 10 s run.
+MAX_CHUNK = 500
+
+
 def draw(ranges: Ranges, seed: int, i: int) -> dict[str, float]:
     """The factors of run i."""
     rng = np.random.default_rng([seed, i])
@@ -255,7 +263,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--runs", type=_count, default=200, help="runs per controller (default 200)")
     p.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
     p.add_argument("--duration", type=float, help="simulated seconds per run, instead of the config's")
-    p.add_argument("--chunk", type=_count, help="runs per batch (default: runs split evenly over the workers, at most 250)")
+    p.add_argument("--chunk", type=_count, help=f"runs per batch (default: runs split evenly over the workers, at most {MAX_CHUNK})")
     p.add_argument("--workers", type=_count, help=f"local worker processes (default: every core, {os.cpu_count()})")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask distributed scheduler, e.g. tcp://10.0.0.5:8786, instead of local processes")
     p.add_argument("--out", default="bags/sweep", help="output directory (default bags/sweep)")
@@ -276,7 +284,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         bases[Path(config).stem] = s
     ranges = Ranges(**{name: getattr(args, name) for name in FACTORS})
     workers = args.workers or os.cpu_count() or 1
-    chunk = args.chunk or min(250, math.ceil(args.runs / workers))  # one batch per worker and controller
+    chunk = args.chunk or min(MAX_CHUNK, math.ceil(args.runs / workers))  # one batch per worker and controller
     bar = Bar(args.runs * len(bases), enabled=sys.stderr.isatty())
     t0 = time.monotonic()
     results = run_sweep(bases, ranges, args.runs, args.seed, chunk, workers=workers, scheduler=args.scheduler, bar=bar)
