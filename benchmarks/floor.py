@@ -50,13 +50,6 @@ def build(role: str, context, steps: int, done):
     from hybrid_force_control import messages as m
     from sim_node.simulator import SimParams
 
-    # As the stack's nodes make theirs: within the hub of a composed floor, through the middleware otherwise.
-    def create_publisher(kind, topic, qos, node_=None):
-        return intraprocess.create_publisher(node_ or node, kind, topic, qos)
-
-    def create_subscription(kind, topic, callback, qos, node_=None):
-        return intraprocess.create_subscription(node_ or node, kind, topic, callback, qos)
-
     node = Node(f"floor_{role}", context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
     clock_at = SimParams().clock_at
     qos = m.QOS
@@ -65,11 +58,11 @@ def build(role: str, context, steps: int, done):
     zeros, state_zeros = (0.0, 0.0), [0.0] * len(m.STATE_NAMES)
     # Messages go as the stack sends them: built as CDR bytes, taken raw, read for the stamp only.
     if role == "position":
-        pub = create_publisher(JointState, m.TOPIC_TAU_P, qos)
-        create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda data: pub.publish(m.torque(m.cdr_stamp_ns(data), names, zeros)), qos)
+        pub = intraprocess.create_publisher(node, JointState, m.TOPIC_TAU_P, qos)
+        intraprocess.create_subscription(node, JointState, m.TOPIC_JOINT_STATES, lambda data: pub.publish(m.torque(m.cdr_stamp_ns(data), names, zeros)), qos)
     elif role == "force":
-        pub = create_publisher(JointState, m.TOPIC_TAU_F, qos)
-        state_pub = create_publisher(JointState, m.TOPIC_FORCE_STATE, qos)
+        pub = intraprocess.create_publisher(node, JointState, m.TOPIC_TAU_F, qos)
+        state_pub = intraprocess.create_publisher(node, JointState, m.TOPIC_FORCE_STATE, qos)
         pending: dict = {}
 
         def take(kind: str, data: bytes) -> None:
@@ -80,10 +73,10 @@ def build(role: str, context, steps: int, done):
                 pub.publish(m.torque(t_ns, names, zeros))
                 state_pub.publish(m.joint_state_cdr(t_ns, m.STATE_NAMES, state_zeros, (), ()))
 
-        create_subscription(JointState, m.TOPIC_JOINT_STATES, lambda data: take("q", data), qos)
-        create_subscription(WrenchStamped, m.TOPIC_WRENCH, lambda data: take("f", data), qos)
+        intraprocess.create_subscription(node, JointState, m.TOPIC_JOINT_STATES, lambda data: take("q", data), qos)
+        intraprocess.create_subscription(node, WrenchStamped, m.TOPIC_WRENCH, lambda data: take("f", data), qos)
     elif role == "mixer":
-        pub = create_publisher(JointState, m.TOPIC_COMMAND, qos)
+        pub = intraprocess.create_publisher(node, JointState, m.TOPIC_COMMAND, qos)
         halves: set = set()
 
         def pair(data: bytes) -> None:
@@ -94,8 +87,8 @@ def build(role: str, context, steps: int, done):
             else:
                 halves.add(t_ns)
 
-        create_subscription(JointState, m.TOPIC_TAU_P, pair, qos)
-        create_subscription(JointState, m.TOPIC_TAU_F, pair, qos)
+        intraprocess.create_subscription(node, JointState, m.TOPIC_TAU_P, pair, qos)
+        intraprocess.create_subscription(node, JointState, m.TOPIC_TAU_F, pair, qos)
     elif role == "recorder":
         for topic, kind in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState), (m.TOPIC_WRENCH, WrenchStamped),
                             (m.TOPIC_EE_POSE, PoseStamped), (m.TOPIC_TAU_P, JointState), (m.TOPIC_TAU_F, JointState),
@@ -106,7 +99,7 @@ def build(role: str, context, steps: int, done):
             else:
                 node.create_subscription(kind, topic, lambda _msg: None, qos, raw=True)
     elif role == "sim":
-        pubs = {t: create_publisher(k, t, qos) for t, k in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState),
+        pubs = {t: intraprocess.create_publisher(node, k, t, qos) for t, k in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState),
                                                                   (m.TOPIC_WRENCH, WrenchStamped), (m.TOPIC_EE_POSE, PoseStamped))}
         state = {"k": 0, "t0": None}
         # The stack's sim watches both torques from a node that no executor spins (sim_node.node.WATCH_QOS).
@@ -114,7 +107,7 @@ def build(role: str, context, steps: int, done):
 
         node.watch = Node("watchdog", namespace="/floor_sim", context=context, start_parameter_services=False)  # type: ignore[attr-defined]
         for topic in (m.TOPIC_TAU_P, m.TOPIC_TAU_F):
-            create_subscription(JointState, topic, lambda _data: None, WATCH_QOS, node.watch)  # type: ignore[attr-defined]
+            intraprocess.create_subscription(node.watch, JointState, topic, lambda _data: None, WATCH_QOS)  # type: ignore[attr-defined]
 
         def publish(k: int) -> None:
             t_ns = k * 1_000_000
@@ -136,7 +129,7 @@ def build(role: str, context, steps: int, done):
                 return
             publish(k)
 
-        create_subscription(JointState, m.TOPIC_COMMAND, command, qos)
+        intraprocess.create_subscription(node, JointState, m.TOPIC_COMMAND, command, qos)
         seen = {"k": -1}
 
         def resend() -> None:  # a step lost while discovery settles is published again
@@ -190,7 +183,7 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool, composed: 
     nodes: dict = {}
     try:
         done = Future()
-        hub = intraprocess.install(context, set(m.TOPIC_TYPES) - {m.TOPIC_CLOCK}) if composed else None
+        hub = intraprocess.install(context, m.INTRAPROCESS_TOPICS) if composed else None
         for r in roles:
             nodes[r] = build(r, context, steps, done)
         ex = executor_of(executor, context)

@@ -29,7 +29,7 @@ from typing import Callable
 
 from hybrid_force_control import intraprocess
 from hybrid_force_control.graph import LOOP_NODES, mode_environment, node_arguments, run_overrides
-from hybrid_force_control.messages import TOPIC_CLOCK, TOPIC_TYPES
+from hybrid_force_control.messages import INTRAPROCESS_TOPICS
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import take_waiting
 
@@ -221,7 +221,7 @@ def run_composed(
     started = time.monotonic()
     try:
         rclpy.init(args=_logging_arguments(logs), context=context, signal_handler_options=SignalHandlerOptions.NO)
-        hub = intraprocess.install(context, set(TOPIC_TYPES) - {TOPIC_CLOCK})
+        hub = intraprocess.install(context, INTRAPROCESS_TOPICS)
         for name, cli_args in args.items():
             if interrupted.is_set():
                 raise KeyboardInterrupt

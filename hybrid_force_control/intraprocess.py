@@ -5,17 +5,17 @@ that a node of the process publishes on one of the hub's topics (composed mode: 
 topics of messages.TOPIC_TYPES but /clock, which rclpy's time source reads) is handed, as the
 same CDR bytes, to the callbacks of the process's own subscriptions to that topic, and to the
 recorder's writer, without a publish to the middleware or a take from it.
-In a composed lockstep run those were most of a step's cost: 7 publishes and 6 takes a step,
-and the recorder's takes of the 7 messages (README "Performance").
+In a composed lockstep run those were about 40 % of a step's cost: 7 publishes and 6 takes a
+step, and the recorder's takes of the 7 messages (README "Performance").
 
 Every publisher and subscription is still created in the middleware, with its QoS, so the graph
 looks the same from everywhere: the sim's start-up check, the mixer's match of its inputs and
 the recorder's discovery see the same endpoints as in the separate-process graph. A publisher
-also publishes to the middleware whenever a subscriber outside the process matches it (looked
-at every REMOTE_CHECK_S). What the process's own subscriptions then receive from the middleware
-is that copy and is dropped; a message on such a topic from a publisher in another process is
-dropped with it (the node logs a warning once): in composed mode the process's own publisher
-is the topic's one source.
+also publishes to the middleware whenever a subscriber outside the process matches it. What the
+process's own subscriptions then receive from the middleware is that copy and is dropped; a
+message on such a topic from a publisher in another process is dropped with it (the node logs
+a warning once): in composed mode the process's own publisher is the topic's one source. Both
+are looked at every REMOTE_CHECK_S, off the per-message path.
 
 Deliveries wait in one queue, in the order they were published, and are handed out by a task
 of the executor (Executor.create_task), at most DRAIN_BUDGET of them per task, so that the
@@ -92,7 +92,7 @@ class IntraProcess:
         self.topics = frozenset(topics)
         self.subscribers: dict[str, list[Callable[[bytes], None]]] = collections.defaultdict(list)
         self.writers: dict[str, list[Callable[[bytes], None]]] = collections.defaultdict(list)
-        self.readers: collections.Counter = collections.Counter()  # the process's middleware readers per topic
+        self.readers: list[tuple[Any, str, Any]] = []  # (node, topic, subscription): the process's middleware readers
         self.publishers: list[LocalPublisher] = []
         self.queue: collections.deque = collections.deque()
         self.dropped: collections.Counter = collections.Counter()  # middleware messages dropped per topic
@@ -122,19 +122,11 @@ class IntraProcess:
         return self._reader(node, kind, topic, qos, **kwargs)
 
     def _reader(self, node, kind: type, topic: str, qos, **kwargs: Any):
-        self.readers[topic] += 1
-        sub = None
-
         def from_middleware(_data: bytes) -> None:
             self.dropped[topic] += 1
-            if topic not in self._warned and sub is not None and sub.get_publisher_count() > self._local_publishers(topic):
-                self._warned.add(topic)
-                node.get_logger().warn(
-                    f"{topic} has a publisher in another process: in composed mode its messages are not delivered, "
-                    "this process's own publisher is the topic's source"
-                )
 
         sub = node.create_subscription(kind, topic, from_middleware, qos, raw=True, **kwargs)
+        self.readers.append((node, topic, sub))
         return sub
 
     def _local_publishers(self, topic: str) -> int:
@@ -153,15 +145,26 @@ class IntraProcess:
             self._schedule()
 
     def check_remote(self) -> None:
+        """Publish to the middleware where a subscriber outside the process matches; warn, once per
+        topic, where a dropped message may have come from a publisher outside it."""
+        readers = collections.Counter(topic for _, topic, _ in self.readers)
         for p in self.publishers:
-            p.remote = p.get_subscription_count() > self.readers[p.topic]
+            p.remote = p.get_subscription_count() > readers[p.topic]
+        for node, topic, sub in self.readers:
+            if self.dropped[topic] and topic not in self._warned and sub.get_publisher_count() > self._local_publishers(topic):
+                self._warned.add(topic)
+                node.get_logger().warn(
+                    f"{topic} has a publisher in another process: in composed mode its messages are not delivered, "
+                    "this process's own publisher is the topic's source"
+                )
 
     def deliver(self, topic: str, data: bytes) -> None:
         for write in self.writers.get(topic, ()):
             write(data)
         callbacks = self.subscribers.get(topic)
         if callbacks:
-            self.queue.extend((callback, data) for callback in callbacks)
+            for callback in callbacks:  # one or two: a loop of appends, not a generator per publish
+                self.queue.append((callback, data))
             if not self._scheduled and self._executor is not None:
                 self._schedule()
 

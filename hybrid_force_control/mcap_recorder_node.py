@@ -49,6 +49,7 @@ from hybrid_force_control.ros_params import NodeParameters, take_waiting
 BATCH_S = 0.01  # s between a wake-up and the take of everything queued
 DRAIN_QUIET_S = 0.2  # s without a message that ends the drain after a stop signal
 DRAIN_LIMIT_S = 5.0  # s, the longest the drain may take
+NO_INFO: dict[str, Any] = {}  # the message info of a message that did not come through the middleware
 
 
 def is_hidden(topic: str) -> bool:
@@ -140,7 +141,7 @@ class McapRecorder(Node):
 
     def _on_local(self, topic: str, data: bytes) -> None:
         """A message from a publisher of this process (intraprocess): log and publish time are now."""
-        self._on_message(topic, data, {})
+        self._on_message(topic, data, NO_INFO)
 
     def _on_lost(self, topic: str, event: QoSMessageLostInfo) -> None:
         self.lost[topic] = self.lost.get(topic, 0) + event.total_count_change

@@ -339,6 +339,11 @@ TOPIC_TYPES = {  # the graph's topics and the types of their messages
 }
 
 
+# What composed mode hands over within its process (intraprocess): every topic of the graph but
+# /clock, which rclpy's time source reads from the middleware.
+INTRAPROCESS_TOPICS = frozenset(TOPIC_TYPES) - {TOPIC_CLOCK}
+
+
 def joint_arrays(msg: JointState) -> tuple[tuple, tuple]:
     """(q, dq) : (2,) each, from a JointState, in the message's joint order."""
     return tuple(msg.position), tuple(msg.velocity)

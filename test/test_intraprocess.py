@@ -8,6 +8,8 @@ import pytest
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.experimental import EventsExecutor
+from rclpy.publisher import Publisher
+from rclpy.subscription import Subscription
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
@@ -100,7 +102,7 @@ def test_without_a_hub_the_helpers_are_rclpys_own():
         node = rclpy.create_node("plain", context=context)
         pub = intraprocess.create_publisher(node, JointState, m.TOPIC_JOINT_STATES, m.QOS)
         sub = intraprocess.create_subscription(node, JointState, m.TOPIC_JOINT_STATES, lambda _d: None, m.QOS)
-        assert type(pub).__name__ == "Publisher" and sub.raw
+        assert isinstance(pub, Publisher) and isinstance(sub, Subscription) and sub.raw
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
