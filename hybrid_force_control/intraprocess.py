@@ -2,7 +2,7 @@
 
 What rclcpp's intra-process communication is to C++ nodes, for `hfc run --composed`: a message
 that a node of the process publishes on one of the hub's topics (composed mode: the graph's
-topics of messages.TOPIC_TYPES but /clock, which rclpy's time source reads) is handed, as the
+topics, messages.INTRAPROCESS_TOPICS) is handed, as the
 same CDR bytes, to the callbacks of the process's own subscriptions to that topic, and to the
 recorder's writer, without a publish to the middleware or a take from it.
 In a composed lockstep run those were about 40 % of a step's cost: 7 publishes and 6 takes a
