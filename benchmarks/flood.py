@@ -3,7 +3,8 @@
     flood.py --rate 20000 --seconds 2 --bag /tmp/flood [--publishers 2]   # prints {"sent", "recorded", "achieved", "recorder_cpu_us_per_msg"} as JSON
 
 The recorder runs as its own process, as in the graph (reliable, its default queue depth). Each
-publisher is a process of its own that sends CDR bytes built as the nodes build them; all wait for the match, start at one agreed time and send rate / publishers
+publisher is a process of its own that sends CDR bytes built as the nodes build them, with their
+history (messages.OUTPUT_QOS); all wait for the match, start at one agreed time and send rate / publishers
 messages per second, paced by sleeping whenever a millisecond ahead. Then the recorder is stopped with SIGINT, as `hfc
 run` does, and the messages in the MCAP file are counted. The recorder's CPU time over the
 flood (user + system, from /proc), per message recorded, says what one core of its own would
@@ -27,15 +28,14 @@ START_DELAY_S = 3.0  # s from the parent's start to the agreed first message: ti
 def publish(rate: float, count: int, start: float, first_stamp: int) -> dict:
     """Send count messages at rate from time.time() = start; this process's {sent, seconds}."""
     import rclpy
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from hybrid_force_control.messages import joint_state
+    from hybrid_force_control.messages import OUTPUT_QOS, joint_state
 
     rclpy.init()
     try:
         node = rclpy.create_node(f"flood_{first_stamp}")
-        pub = node.create_publisher(JointState, TOPIC, QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE))
+        pub = node.create_publisher(JointState, TOPIC, OUTPUT_QOS)  # the history the graph's nodes publish with
         while pub.get_subscription_count() < 1:
             rclpy.spin_once(node, timeout_sec=0.05)
             if time.time() > start + 30.0:

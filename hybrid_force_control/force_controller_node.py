@@ -35,9 +35,8 @@ class ForceControllerNode(Node):
         self.names = self.params.get(ForceConfig).joint_names
         self.diag = Diagnostics(self)
         self.reset()
-        out = m.output_qos(self)
-        self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_TAU_F, out)
-        self.state_pub = intraprocess.create_publisher(self, JointState, m.TOPIC_FORCE_STATE, out)
+        self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_TAU_F, m.OUTPUT_QOS)
+        self.state_pub = intraprocess.create_publisher(self, JointState, m.TOPIC_FORCE_STATE, m.OUTPUT_QOS)
         qos = m.input_qos(self)
         setup_realtime(self)
         for i, kind in enumerate((JointState, WrenchStamped)):

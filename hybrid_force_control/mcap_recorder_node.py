@@ -1,7 +1,8 @@
 """MCAP recorder node `mcap_recorder`: `ros2 bag record -a` (storage mcap) built on rclpy.
 
 Every discovery_period it polls the graph and subscribes to each topic that has a publisher
-and that it does not record yet, so topics that appear later are recorded too. Like rosbag2
+and that it does not record yet, so topics that appear later are recorded too; its log names
+each publisher its subscriptions match or lose (a restarted node is recorded again). Like rosbag2
 it records /rosout and /parameter_events, skips hidden topics (a name part starting with '_')
 unless they are listed in `topics`, and adapts its request to the publishers' offers:
 reliable unless a publisher is best effort, transient local only if every publisher is.
@@ -106,7 +107,7 @@ class McapRecorder(Node):
             except BagError as exc:
                 self._ignore(name, str(exc))
                 continue
-            events = SubscriptionEventCallbacks(message_lost=functools.partial(self._on_lost, name))
+            events = SubscriptionEventCallbacks(message_lost=functools.partial(self._on_lost, name), matched=functools.partial(self._on_matched, name))
             hub = intraprocess.hub_of(self)
             if hub is not None and hub.carries(name):  # composed: written from each publish
                 self._recorded[name] = hub.record(self, msg_type, name, functools.partial(self._on_local, name),
@@ -142,6 +143,14 @@ class McapRecorder(Node):
     def _on_local(self, topic: str, data: bytes) -> None:
         """A message from a publisher of this process (intraprocess): log and publish time are now."""
         self._on_message(topic, data, NO_INFO)
+
+    def _on_matched(self, topic: str, event: Any) -> None:
+        """Log each publisher that the subscription to topic matched or lost (a node that started
+        or restarted is recorded from here on; one that exits or dies, after its lease, is gone)."""
+        if event.current_count_change > 0:
+            self.get_logger().info(f"matched a publisher of {topic} ({event.current_count} now)")
+        elif event.current_count_change < 0:
+            self.get_logger().info(f"lost a publisher of {topic} ({event.current_count} now)")
 
     def _on_lost(self, topic: str, event: QoSMessageLostInfo) -> None:
         self.lost[topic] = self.lost.get(topic, 0) + event.total_count_change

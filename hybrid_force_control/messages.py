@@ -48,14 +48,21 @@ QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=Relia
 NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
-# The outputs of the loop's nodes in real time. A reliable writer keeps every sample it sent until
-# each reader has acknowledged it, to resend it on request. Readers acknowledge hundreds of samples
-# at once, and Fast DDS then removes each of them from the writer's history under the lock that
-# publish() takes: with QOS's depth of 10000, a publish() of the sim waited 1-3 ms behind that
-# several times a second, and those waits were its missed periods (README "Real-time mode").
-# KEEP_LAST 100 bounds the work of one acknowledgement; the price is that a reader that lost more
-# than the last 100 samples (100 ms at 1 kHz) of a topic cannot have them resent.
-OUTPUT_QOS_REALTIME = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# The outputs of the loop's nodes, in both pacing modes. A reliable writer keeps every sample it
+# sent until each reader has acknowledged it, to resend it on request; a short history bounds that.
+# - Real time: readers acknowledge hundreds of samples at once, and Fast DDS then removes each of
+#   them from the writer's history under the lock that publish() takes. With a depth of 10000, a
+#   publish() of the sim waited 1-3 ms behind that several times a second, and those waits were
+#   its missed periods (README "Real-time mode").
+# - A restarted node: a killed reader keeps the samples written after its death in the writers'
+#   histories until its lease expires (20 s), and Fast DDS 2.14.5 took seconds per thousand such
+#   samples to deliver its first sample to a new reader. With a depth of 10000 a restarted force
+#   controller got its first state 4.7-60+ s after its start (README "Known limits").
+# The price is that a reader that lost more than the last 100 samples of a topic (0.1 s at 1 kHz)
+# cannot have them resent. The recorder, which can fall behind, does not need that: its own
+# queue (QOS) takes what it has not yet written, and a flood of 50000 messages/s from writers of
+# depth 100 reached its bag complete (benchmarks/flood.py, as with 10000).
+OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def input_qos(node) -> QoSProfile:
@@ -64,14 +71,6 @@ def input_qos(node) -> QoSProfile:
         return QOS
     node.get_logger().info("real time: each input keeps its newest message only")
     return NEWEST_QOS
-
-
-def output_qos(node) -> QoSProfile:
-    """The QoS `node` publishes its outputs with in its pacing mode; in real time its log says so."""
-    if not realtime(node):
-        return QOS
-    node.get_logger().info(f"real time: each output keeps its last {OUTPUT_QOS_REALTIME.depth} messages for resending")
-    return OUTPUT_QOS_REALTIME
 
 
 WORLD_FRAME = "world"

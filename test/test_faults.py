@@ -179,7 +179,8 @@ class ProbeView(GraphView):
     def __init__(self, p: Probe, *nodes: Nodes) -> None:
         super().__init__(*nodes)
         self.p = p
-        p.node.create_subscription(Clock, m.TOPIC_CLOCK, self._clock, m.QOS)
+        # the newest /clock only: a probe that works off a queue of them lags seconds of sim time behind the sim
+        p.node.create_subscription(Clock, m.TOPIC_CLOCK, self._clock, m.NEWEST_QOS)
         p.node.create_subscription(DiagnosticArray, TOPIC_DIAGNOSTICS, self._diagnostics, 100)
 
     def _clock(self, msg: Clock) -> None:
@@ -251,6 +252,7 @@ RECOVER_NS = 2000 * DT_NS  # after the mixer pairs the new torques again
 # on how long the restarted controller ran before the mixer matched it (README "Known limits").
 RECOVERED_N = 0.3
 BACK = r"force_controller answers again after (\d+) step"  # the mixer's log line that ends a silence
+RECORDED = f"matched a publisher of {m.TOPIC_TAU_F}"  # the recorder's log line for a new force controller
 RECORDER_TAIL_NS = 100 * DT_NS  # the last states of a sim that exits may not reach the recorder
 WALL_X = 1.6  # m, the configs' wall
 MIN_ELBOW, MAX_REACH = 0.3, 1.77  # rad, m: the README's margins from the stretched arm (l1 + l2 = 1.8 m)
@@ -274,8 +276,10 @@ def test_force_controller_killed_and_restarted_mid_run(tmp_path):
             view.wait(lambda: any(zeroed in msg for _, msg in view.of("/torque_mixer", killed_at)), STEP_TIMEOUT, "the mixer to report the silent controller")
             view.wait_sim_time(t_kill + FAULT_NS, "the loop to run on without the force controller")
             ended = len(re.findall(BACK, nodes.log("torque_mixer")))  # silences that ended before the restart (a slow start, say)
+            recorded = nodes.log("mcap_recorder").count(RECORDED)
             nodes.start("force_controller")
             view.wait(lambda: len(re.findall(BACK, nodes.log("torque_mixer"))) > ended, START_TIMEOUT, "the restarted force controller to answer")
+            view.wait(lambda: nodes.log("mcap_recorder").count(RECORDED) > recorded, START_TIMEOUT, "the recorder to match the restarted force controller")
             view.wait_sim_time(view.t_ns + RECOVER_NS, "the force to settle again")
             back_at = time.monotonic()
             view.wait(lambda: any(lvl != ERROR for lvl, _ in view.of("/torque_mixer", back_at)), 10.0, "a mixer report without the fault")
