@@ -55,9 +55,10 @@ NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Re
 #   publish() of the sim waited 1-3 ms behind that several times a second, and those waits were
 #   its missed periods (README "Real-time mode").
 # - A restarted node: a killed reader keeps the samples written after its death in the writers'
-#   histories until its lease expires (20 s), and Fast DDS 2.14.5 took seconds per thousand such
-#   samples to deliver its first sample to a new reader. With a depth of 10000 a restarted force
-#   controller got its first state 4.7-60+ s after its start (README "Known limits").
+#   histories until its lease expires (20 s), and Fast DDS 2.14.5 was late by seconds per
+#   thousand such samples with a new reader's first one. With a depth of 10000 the mixer paired
+#   a restarted force controller's torques 8.7 s to over 60 s after its start, with 100 in
+#   0.4-3.5 s (README "Known limits").
 # The price is that a reader that lost more than the last 100 samples of a topic (0.1 s at 1 kHz)
 # cannot have them resent. The recorder, which can fall behind, does not need that: its own
 # queue (QOS) takes what it has not yet written, and a flood of 50000 messages/s from writers of
