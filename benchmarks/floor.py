@@ -52,17 +52,17 @@ def build(role: str, context, steps: int, done):
 
     node = Node(f"floor_{role}", context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
     clock_at = SimParams().clock_at
-    qos = m.QOS
+    qos, out = m.QOS, m.OUTPUT_QOS  # the loop nodes' input and output QoS in lockstep
     names = ["joint1", "joint2"]
 
     zeros, state_zeros = (0.0, 0.0), [0.0] * len(m.STATE_NAMES)
     # Messages go as the stack sends them: built as CDR bytes, taken raw, read for the stamp only.
     if role == "position":
-        pub = intraprocess.create_publisher(node, JointState, m.TOPIC_TAU_P, qos)
+        pub = intraprocess.create_publisher(node, JointState, m.TOPIC_TAU_P, out)
         intraprocess.create_subscription(node, JointState, m.TOPIC_JOINT_STATES, lambda data: pub.publish(m.torque(m.cdr_stamp_ns(data), names, zeros)), qos)
     elif role == "force":
-        pub = intraprocess.create_publisher(node, JointState, m.TOPIC_TAU_F, qos)
-        state_pub = intraprocess.create_publisher(node, JointState, m.TOPIC_FORCE_STATE, qos)
+        pub = intraprocess.create_publisher(node, JointState, m.TOPIC_TAU_F, out)
+        state_pub = intraprocess.create_publisher(node, JointState, m.TOPIC_FORCE_STATE, out)
         pending: dict = {}
 
         def take(kind: str, data: bytes) -> None:
@@ -76,7 +76,7 @@ def build(role: str, context, steps: int, done):
         intraprocess.create_subscription(node, JointState, m.TOPIC_JOINT_STATES, lambda data: take("q", data), qos)
         intraprocess.create_subscription(node, WrenchStamped, m.TOPIC_WRENCH, lambda data: take("f", data), qos)
     elif role == "mixer":
-        pub = intraprocess.create_publisher(node, JointState, m.TOPIC_COMMAND, qos)
+        pub = intraprocess.create_publisher(node, JointState, m.TOPIC_COMMAND, out)
         halves: set = set()
 
         def pair(data: bytes) -> None:
@@ -99,7 +99,7 @@ def build(role: str, context, steps: int, done):
             else:
                 node.create_subscription(kind, topic, lambda _msg: None, qos, raw=True)
     elif role == "sim":
-        pubs = {t: intraprocess.create_publisher(node, k, t, qos) for t, k in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState),
+        pubs = {t: intraprocess.create_publisher(node, k, t, out) for t, k in ((m.TOPIC_CLOCK, Clock), (m.TOPIC_JOINT_STATES, JointState),
                                                                   (m.TOPIC_WRENCH, WrenchStamped), (m.TOPIC_EE_POSE, PoseStamped))}
         state = {"k": 0, "t0": None}
         # The stack's sim watches both torques from a node that no executor spins (sim_node.node.WATCH_QOS).
