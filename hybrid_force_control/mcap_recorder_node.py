@@ -2,7 +2,7 @@
 
 Every discovery_period it polls the graph and subscribes to each topic that has a publisher
 and that it does not record yet, so topics that appear later are recorded too; its log names
-each publisher its subscriptions match or lose (a restarted node is recorded again). Like rosbag2
+each publisher its subscriptions match or lose (so a restarted node is seen recorded again). Like rosbag2
 it records /rosout and /parameter_events, skips hidden topics (a name part starting with '_')
 unless they are listed in `topics`, and adapts its request to the publishers' offers:
 reliable unless a publisher is best effort, transient local only if every publisher is.
@@ -145,12 +145,13 @@ class McapRecorder(Node):
         self._on_message(topic, data, NO_INFO)
 
     def _on_matched(self, topic: str, event: Any) -> None:
-        """Log each publisher that the subscription to topic matched or lost (a node that started
-        or restarted is recorded from here on; one that exits or dies, after its lease, is gone)."""
+        """Log each publisher that the subscription to topic matched or lost: a node that started
+        or restarted is recorded from here on; one that exits is gone at once, one that died once
+        the middleware's lease on it expires."""
         if event.current_count_change > 0:
             self.get_logger().info(f"matched a publisher of {topic} ({event.current_count} now)")
         elif event.current_count_change < 0:
-            self.get_logger().info(f"lost a publisher of {topic} ({event.current_count} now)")
+            self.get_logger().info(f"a publisher of {topic} went away ({event.current_count} now)")
 
     def _on_lost(self, topic: str, event: QoSMessageLostInfo) -> None:
         self.lost[topic] = self.lost.get(topic, 0) + event.total_count_change

@@ -135,6 +135,9 @@ def test_recorder_process_records_and_finalizes_on_signal(tmp_path: Path, test_n
             wrench_pub.publish(wrench(k))
         assert joints_pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT))
         assert wrench_pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT))
+        test_node.destroy_publisher(wrench_pub)  # the recorder logs each publisher it matches and loses
+        gone = f"a publisher of {WRENCH} went away (0 now)"
+        wait_until(lambda: gone in (tmp_path / "recorder.log").read_text(), MATCH_TIMEOUT, "the recorder to see the wrench publisher go", proc)
         time.sleep(SETTLE)
         proc.send_signal(stop_signal)
         assert proc.wait(timeout=EXIT_TIMEOUT) == 0
@@ -147,6 +150,7 @@ def test_recorder_process_records_and_finalizes_on_signal(tmp_path: Path, test_n
         stderr.close()
     assert f"recording to {bag}" in log, log
     assert f"{JOINTS}: {N}" in log and f"{WRENCH}: {N}" in log, log
+    assert f"matched a publisher of {JOINTS} (1 now)" in log and f"matched a publisher of {WRENCH} (1 now)" in log, log
     assert "lost" not in log, log
     check_bag(bag)
 
