@@ -1,6 +1,7 @@
 """Recorder throughput: publish JointState at a fixed rate into the stack's mcap_recorder, count what the bag holds.
 
     flood.py --rate 20000 --seconds 2 --bag /tmp/flood [--publishers 2]   # prints {"sent", "recorded", "achieved", "recorder_cpu_us_per_msg"} as JSON
+    flood.py --rate 2400 --seconds 3 --bag /tmp/flood --freeze 0.6        # the recorder stopped (SIGSTOP) for 0.6 s, 1 s in
 
 The recorder runs as its own process, as in the graph (reliable, its default queue depth). Each
 publisher is a process of its own that sends CDR bytes built as the nodes build them, with their
@@ -68,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=2.0)
     parser.add_argument("--bag", help="bag directory the recorder writes")
     parser.add_argument("--publishers", type=int, default=2, help="publisher processes (default 2)")
+    parser.add_argument("--freeze", type=float, default=0.0, help="s the recorder's process is stopped (SIGSTOP), from 1 s into the flood (default 0)")
     parser.add_argument("--child", nargs=3, type=float, metavar=("RATE", "COUNT", "START"), help=argparse.SUPPRESS)
     parser.add_argument("--first-stamp", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -91,6 +93,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         time.sleep(max(start - time.time(), 0.0))
         cpu_start = cpu_s(rec.pid)
+        if args.freeze > 0:  # what a reader that falls behind gets resent: what is still in the writers' histories
+            time.sleep(1.0)
+            rec.send_signal(signal.SIGSTOP)
+            time.sleep(args.freeze)
+            rec.send_signal(signal.SIGCONT)
         results = [json.loads(p.communicate(timeout=120)[0].strip().splitlines()[-1]) for p in pubs]
         cpu = cpu_s(rec.pid) - cpu_start  # the publishers waited 1 s for the recorder to take the last messages
     finally:

@@ -35,8 +35,9 @@ class ForceControllerNode(Node):
         self.names = self.params.get(ForceConfig).joint_names
         self.diag = Diagnostics(self)
         self.reset()
-        self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_TAU_F, m.OUTPUT_QOS)
-        self.state_pub = intraprocess.create_publisher(self, JointState, m.TOPIC_FORCE_STATE, m.OUTPUT_QOS)
+        out = m.output_qos(self)
+        self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_TAU_F, out)
+        self.state_pub = intraprocess.create_publisher(self, JointState, m.TOPIC_FORCE_STATE, out)
         qos = m.input_qos(self)
         setup_realtime(self)
         for i, kind in enumerate((JointState, WrenchStamped)):

@@ -48,22 +48,24 @@ QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=Relia
 NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
-# The outputs of the loop's nodes, in both pacing modes. A reliable writer keeps every sample it
-# sent until each reader has acknowledged it, to resend it on request; a short history bounds that.
-# - Real time: readers acknowledge hundreds of samples at once, and Fast DDS then removes each of
-#   them from the writer's history under the lock that publish() takes. With a depth of 10000, a
-#   publish() of the sim waited 1-3 ms behind that several times a second, and those waits were
-#   its missed periods (README "Real-time mode").
-# - A restarted node: a killed reader keeps the samples written after its death in the writers'
-#   histories until its lease expires (20 s), and Fast DDS 2.14.5 was late by seconds per
-#   thousand such samples with a new reader's first one. With a depth of 10000 the mixer paired
-#   a restarted force controller's torques 8.7 s to over 60 s after its start, with 100 in
-#   0.4-3.5 s (README "Known limits").
-# The price is that a reader that lost more than the last 100 samples of a topic (0.1 s at 1 kHz)
-# cannot have them resent. The recorder, which can fall behind, does not need that: its own
-# queue (QOS) takes what it has not yet written, and a flood of 50000 messages/s from writers of
-# depth 100 reached its bag complete (benchmarks/flood.py, as with 10000).
-OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# The outputs of the loop's nodes. A reliable writer keeps every sample it sent until each reader
+# has acknowledged it, to resend it on request; the depth bounds that. Neither mode keeps QOS's 10000:
+# - A restarted node. A killed reader keeps the samples written after its death in the writers'
+#   histories until its lease expires (20 s), and Fast DDS 2.14.5 was late by seconds with a new
+#   reader's first sample when the history was deep. With a depth of 10000 the mixer paired a
+#   restarted force controller's torques 8.7 s to over 60 s after its start; with 1000 in
+#   0.8-3.4 s, with 100 in 0.4-3.5 s (README "Known limits").
+# - A reader that falls behind, the recorder above all, has a sample resent only while it is in
+#   the history. Lockstep keeps 1000 (about 0.8 s of the graph at its speed): a recorder stopped
+#   for 0.6 s under two publishers of 1200 messages/s each lost none of 7200 messages with it, 766
+#   with 100 (benchmarks/flood.py --freeze; README "Known limits").
+OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+# - Real time keeps 100. Readers acknowledge hundreds of samples at once, and Fast DDS then removes
+#   each of them from the writer's history under the lock that publish() takes: with a depth of
+#   10000, a publish() of the sim waited 1-3 ms behind that several times a second, and those waits
+#   were its missed periods; 1000 missed as many (README "Real-time mode"). A late reader of a
+#   real-time loop loses what is older than the last 100 samples of a topic (0.1 s at 1 kHz).
+OUTPUT_QOS_REALTIME = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def input_qos(node) -> QoSProfile:
@@ -72,6 +74,14 @@ def input_qos(node) -> QoSProfile:
         return QOS
     node.get_logger().info("real time: each input keeps its newest message only")
     return NEWEST_QOS
+
+
+def output_qos(node) -> QoSProfile:
+    """The QoS `node`, a node of the loop, publishes its outputs with in its pacing mode; in real time its log says so."""
+    if not realtime(node):
+        return OUTPUT_QOS
+    node.get_logger().info(f"real time: each output keeps its last {OUTPUT_QOS_REALTIME.depth} messages for resending")
+    return OUTPUT_QOS_REALTIME
 
 
 WORLD_FRAME = "world"

@@ -26,7 +26,7 @@ class PositionControllerNode(Node):
         self.names = self.controller.config.joint_names
         self.diag = Diagnostics(self)
         self.reset()
-        self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_TAU_P, m.OUTPUT_QOS)
+        self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_TAU_P, m.output_qos(self))
         m.subscribe(self, JointState, m.TOPIC_JOINT_STATES, self.on_state, m.input_qos(self))
         setup_realtime(self)
         self._reset_handle = on_clock_reset(self, self.on_new_run)

@@ -47,6 +47,7 @@ class TorqueMixerNode(Node):
         self.diag = Diagnostics(self)
         self.reset()
         self.pub = None  # advertised by advertise(), once both inputs have matched a publisher
+        self.out_qos = m.output_qos(self)
         qos = m.input_qos(self)
         setup_realtime(self)
         self.subs = [m.subscribe(self, JointState, INPUTS[i], functools.partial(self.arrived, i), qos) for i in range(2)]
@@ -62,7 +63,7 @@ class TorqueMixerNode(Node):
     def advertise(self) -> None:
         """Create the command publisher."""
         self.match_timer.cancel()
-        self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_COMMAND, m.OUTPUT_QOS)
+        self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_COMMAND, self.out_qos)
         self.get_logger().info(f"both torque inputs matched; advertising {m.TOPIC_COMMAND}")
 
     def reset(self) -> None:

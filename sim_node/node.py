@@ -74,11 +74,12 @@ class SimNode(Node):
         self.done = Future()
         self.steady = RclClock(clock_type=ClockType.STEADY_TIME)
         self.diag = Diagnostics(self)
+        out = m.output_qos(self)
         self.pubs = {
-            m.TOPIC_CLOCK: self.create_publisher(Clock, m.TOPIC_CLOCK, m.OUTPUT_QOS),
-            m.TOPIC_JOINT_STATES: intraprocess.create_publisher(self, JointState, m.TOPIC_JOINT_STATES, m.OUTPUT_QOS),
-            m.TOPIC_WRENCH: intraprocess.create_publisher(self, WrenchStamped, m.TOPIC_WRENCH, m.OUTPUT_QOS),
-            m.TOPIC_EE_POSE: intraprocess.create_publisher(self, PoseStamped, m.TOPIC_EE_POSE, m.OUTPUT_QOS),
+            m.TOPIC_CLOCK: self.create_publisher(Clock, m.TOPIC_CLOCK, out),
+            m.TOPIC_JOINT_STATES: intraprocess.create_publisher(self, JointState, m.TOPIC_JOINT_STATES, out),
+            m.TOPIC_WRENCH: intraprocess.create_publisher(self, WrenchStamped, m.TOPIC_WRENCH, out),
+            m.TOPIC_EE_POSE: intraprocess.create_publisher(self, PoseStamped, m.TOPIC_EE_POSE, out),
         }
         self.command_sub = m.subscribe(self, JointState, m.TOPIC_COMMAND, self.on_command, m.input_qos(self))
         setup_realtime(self)

@@ -236,6 +236,7 @@ def test_realtime_mode_runs_on_the_wall_clock(tmp_path):
     for node in ("sim_node", "position_controller", "force_controller", "torque_mixer"):  # hfc run --mode reaches every node
         text = (tmp_path / "rt.logs" / f"{node}.log").read_text()
         assert "real time: each input keeps its newest message only" in text, node
+        assert f"real time: each output keeps its last {m.OUTPUT_QOS_REALTIME.depth} messages for resending" in text, node
         assert "real time: Fast DDS transports FASTDDS_BUILTIN_TRANSPORTS=UDPv4" in text, node  # hfc run's choice for real time
         # SCHED_FIFO at the default priority, or the reason the machine refused it
         assert re.search(r"real time: (SCHED_FIFO priority 50 for the \d+ threads|cannot set SCHED_FIFO priority 50 \()", text), node

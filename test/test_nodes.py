@@ -249,10 +249,10 @@ print(json.dumps(depths))
 LOOP_TOPICS = (m.TOPIC_CLOCK, m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH, m.TOPIC_EE_POSE, m.TOPIC_TAU_P, m.TOPIC_TAU_F, m.TOPIC_FORCE_STATE, m.TOPIC_COMMAND)
 
 
-@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
-def test_loop_nodes_publish_with_the_short_history_in_both_modes(mode):
-    """Each loop topic's publisher, in the nodes as they are built, keeps messages.OUTPUT_QOS's short history (not QOS's 10000)."""
+@pytest.mark.parametrize("mode, depth", [("lockstep", m.OUTPUT_QOS.depth), ("realtime", m.OUTPUT_QOS_REALTIME.depth)])
+def test_loop_nodes_publish_with_the_history_of_their_mode(mode, depth):
+    """Each loop topic's publisher, in the nodes as they are built: 1000 messages in lockstep, 100 in real time."""
     r = subprocess.run([sys.executable, "-c", QOS_CHILD, str(PAPER), mode], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     depths = json.loads(r.stdout)
-    assert {t: depths[t] for t in LOOP_TOPICS} == {t: m.OUTPUT_QOS.depth for t in LOOP_TOPICS}
+    assert {t: depths[t] for t in LOOP_TOPICS} == {t: depth for t in LOOP_TOPICS}
