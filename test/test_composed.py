@@ -120,6 +120,9 @@ def test_sigint_ends_the_run_and_leaves_a_readable_bag(tmp_path):
     assert states == [k * 1_000_000 for k in range(len(states))]
 
 
+SETTLED = 10  # messages a late-joining reader takes to be matched for good
+
+
 def test_another_process_sees_the_composed_topics_and_cannot_publish_into_them(tmp_path):
     """The nodes hand each other their messages within the process (intraprocess); a subscriber
     in another process still gets them from the middleware, the same messages the bag has. A
@@ -141,7 +144,10 @@ def test_another_process_sees_the_composed_topics_and_cannot_publish_into_them(t
                            tmp_path / "watched.logs", 0.0, watch_and_intrude)
     assert status == 130
     recorded = {m.stamp_ns(s): s for s in by_topic(bag)[m.TOPIC_JOINT_STATES]}
-    stamps = [m.stamp_ns(s) for s in seen]
+    # Gap-free from the reader's SETTLED-th message on: a reader that joins a running writer can
+    # miss a few of the states published while the two were still matching (seen once: t = 35.180
+    # s, then 35.184 s).
+    stamps = [m.stamp_ns(s) for s in seen][SETTLED:]
     assert stamps == list(range(stamps[0], stamps[0] + 1_000_000 * len(stamps), 1_000_000)), "a gap or a repeat"
     assert all(list(s.position) == list(recorded[m.stamp_ns(s)].position) for s in seen)
     assert all(list(s.velocity) == list(recorded[m.stamp_ns(s)].velocity) for s in seen)
