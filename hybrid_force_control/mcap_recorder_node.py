@@ -53,6 +53,10 @@ DRAIN_LIMIT_S = 5.0  # s, the longest the drain may take
 NO_INFO: dict[str, Any] = {}  # the message info of a message that did not come through the middleware
 
 
+def _publishers(n: int) -> str:
+    return "a publisher" if n == 1 else f"{n} publishers"
+
+
 def is_hidden(topic: str) -> bool:
     """True for topics that ROS tools hide, e.g. /foo/_action/status."""
     return any(part.startswith("_") for part in topic.split("/"))
@@ -78,6 +82,7 @@ class McapRecorder(Node):
         self.writer = BagWriter(bag_path, chunked=config.storage_preset_profile != "fastwrite")
         self.lost: dict[str, int] = {}  # messages the middleware reported lost, per topic
         self._recorded: dict[str, Subscription] = {}
+        self._matched: dict[str, int] = {}  # publishers each recorded topic's subscription has matched, as last logged
         self._ignored: set[str] = set()  # topics already warned about
         self.last_message_at = time.monotonic()
         self.get_logger().info(f"recording to {self.writer.path} ({self.writer.file_path.name})")
@@ -107,7 +112,7 @@ class McapRecorder(Node):
             except BagError as exc:
                 self._ignore(name, str(exc))
                 continue
-            events = SubscriptionEventCallbacks(message_lost=functools.partial(self._on_lost, name), matched=functools.partial(self._on_matched, name))
+            events = SubscriptionEventCallbacks(message_lost=functools.partial(self._on_lost, name))
             hub = intraprocess.hub_of(self)
             if hub is not None and hub.carries(name):  # composed: written from each publish
                 self._recorded[name] = hub.record(self, msg_type, name, functools.partial(self._on_local, name),
@@ -117,6 +122,7 @@ class McapRecorder(Node):
                                                                 self._request_qos(offers), raw=True, event_callbacks=events)
             new.append(name)
             self.get_logger().info(f"subscribed to {name} [{types[0]}]")
+        self.log_publishers()
         return new
 
     def _request_qos(self, offers: list[QoSProfile]) -> QoSProfile:
@@ -144,14 +150,18 @@ class McapRecorder(Node):
         """A message from a publisher of this process (intraprocess): log and publish time are now."""
         self._on_message(topic, data, NO_INFO)
 
-    def _on_matched(self, topic: str, event: Any) -> None:
-        """Log each publisher that the subscription to topic matched or lost: a node that started
-        or restarted is recorded from here on; one that exits is gone at once, one that died once
-        the middleware's lease on it expires."""
-        if event.current_count_change > 0:
-            self.get_logger().info(f"matched a publisher of {topic} ({event.current_count} now)")
-        elif event.current_count_change < 0:
-            self.get_logger().info(f"a publisher of {topic} went away ({event.current_count} now)")
+    def log_publishers(self) -> None:
+        """Log each change in the publishers a recorded topic's subscription has matched: a node
+        that started or restarted is recorded from here on; one that exits is gone at once, one
+        that died once the middleware's lease on it expires. Polled from discover(): rclpy 7.1.6
+        now and then never called the `matched` event of a subscription made on a running graph."""
+        for name, sub in self._recorded.items():
+            now, before = sub.get_publisher_count(), self._matched.get(name, 0)
+            if now > before:
+                self.get_logger().info(f"matched {_publishers(now - before)} of {name} ({now} now)")
+            elif now < before:
+                self.get_logger().info(f"{_publishers(before - now)} of {name} went away ({now} now)")
+            self._matched[name] = now
 
     def _on_lost(self, topic: str, event: QoSMessageLostInfo) -> None:
         self.lost[topic] = self.lost.get(topic, 0) + event.total_count_change
