@@ -1,6 +1,12 @@
 """force_controller node: /joint_states + /ft_sensor/wrench -> /force_controller/torque and /state.
 
 The two inputs are paired by exact stamp; the law is selected by `controller: pd | rbfln_hji`.
+
+Start-up: the node subscribes to its inputs only once its torque publisher has matched a
+subscriber, and every subscriber the graph shows on that topic. Its network learns from each
+step as if its torque had been applied (ForceController.step); a controller restarted mid-run
+that computed before the mixer heard it learned the missing torque as disturbance, and the
+force stayed off f_d for seconds after (README "Known limits").
 """
 from __future__ import annotations
 
@@ -9,6 +15,7 @@ import sys
 from typing import Any
 
 from geometry_msgs.msg import WrenchStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -24,6 +31,7 @@ from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_
 from hybrid_force_control.timebase import ns_to_s, setup_realtime
 
 INPUTS = (m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH)
+MATCH_PERIOD_S = 0.02  # s, how often the torque publisher is checked for its subscribers at start-up
 
 
 class ForceControllerNode(Node):
@@ -38,11 +46,20 @@ class ForceControllerNode(Node):
         out = m.output_qos(self)
         self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_TAU_F, out)
         self.state_pub = intraprocess.create_publisher(self, JointState, m.TOPIC_FORCE_STATE, out)
-        qos = m.input_qos(self)
+        self.input_qos = m.input_qos(self)
         setup_realtime(self)
-        for i, kind in enumerate((JointState, WrenchStamped)):
-            m.subscribe(self, kind, INPUTS[i], functools.partial(self.arrived, i), qos)
+        self.match_timer = self.create_timer(MATCH_PERIOD_S, self.subscribe_when_heard, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._reset_handle = on_clock_reset(self, self.on_new_run)
+
+    def subscribe_when_heard(self) -> None:
+        """Subscribe to the inputs once every subscriber of the torque, at least one, has matched."""
+        matched = self.pub.get_subscription_count()
+        if matched == 0 or matched < self.count_subscribers(m.TOPIC_TAU_F):
+            return
+        self.match_timer.cancel()
+        for i, kind in enumerate((JointState, WrenchStamped)):
+            m.subscribe(self, kind, INPUTS[i], functools.partial(self.arrived, i), self.input_qos)
+        self.get_logger().info(f"{m.TOPIC_TAU_F} matched {matched} subscriber(s); subscribing to the inputs")
 
     def reset(self) -> None:
         """A fresh network and fresh stamp bookkeeping."""
