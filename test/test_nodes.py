@@ -167,6 +167,18 @@ def test_torque_mixer_advertises_its_command_once_both_torques_are_matched():
         assert p.node.count_publishers(m.TOPIC_COMMAND) == 1
 
 
+def test_force_controller_subscribes_to_its_inputs_once_its_torque_is_heard():
+    """No subscription to /joint_states or the wrench while nothing subscribes to the force
+    torque: a restarted controller does not learn from steps whose torque nobody applies."""
+    with processes(start("force_controller", PAPER)), probe() as p:
+        p.spin_until(lambda: p.node.count_publishers(m.TOPIC_TAU_F) == 1, TIMEOUT, "the force controller to start")
+        p.spin_for(QUIET)
+        assert p.node.count_subscribers(m.TOPIC_JOINT_STATES) == 0 and p.node.count_subscribers(m.TOPIC_WRENCH) == 0
+        Inbox(p.node, JointState, m.TOPIC_TAU_F)  # as the mixer
+        p.spin_until(lambda: p.node.count_subscribers(m.TOPIC_JOINT_STATES) == 1 and p.node.count_subscribers(m.TOPIC_WRENCH) == 1,
+                     TIMEOUT, "the force controller to subscribe to its inputs")
+
+
 def stand_in_for_the_graph(p):
     """The probe subscribes and publishes where the controllers and the mixer would, so that a
     lone sim_node starts; ([two /joint_states inboxes], wrench inbox, command publisher)."""
