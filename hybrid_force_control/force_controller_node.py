@@ -15,7 +15,6 @@ import sys
 from typing import Any
 
 from geometry_msgs.msg import WrenchStamped
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -27,11 +26,10 @@ from hybrid_force_control.force import ForceConfig, ForceController
 from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
 from hybrid_force_control.pairing import StampPairer
 from hybrid_force_control.rbfln import RanParams
-from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node
+from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node, when_matched
 from hybrid_force_control.timebase import ns_to_s, setup_realtime
 
 INPUTS = (m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH)
-MATCH_PERIOD_S = 0.02  # s, how often the torque publisher is checked for its subscribers at start-up
 
 
 class ForceControllerNode(Node):
@@ -48,18 +46,18 @@ class ForceControllerNode(Node):
         self.state_pub = intraprocess.create_publisher(self, JointState, m.TOPIC_FORCE_STATE, out)
         self.input_qos = m.input_qos(self)
         setup_realtime(self)
-        self.match_timer = self.create_timer(MATCH_PERIOD_S, self.subscribe_when_heard, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        when_matched(self, self.heard, self.subscribe_inputs)
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
-    def subscribe_when_heard(self) -> None:
-        """Subscribe to the inputs once every subscriber of the torque, at least one, has matched."""
+    def heard(self) -> bool:
+        """The torque publisher has matched a subscriber, and every one the graph shows on its topic."""
         matched = self.pub.get_subscription_count()
-        if matched == 0 or matched < self.count_subscribers(m.TOPIC_TAU_F):
-            return
-        self.match_timer.cancel()
+        return matched > 0 and matched >= self.count_subscribers(m.TOPIC_TAU_F)
+
+    def subscribe_inputs(self) -> None:
         for i, kind in enumerate((JointState, WrenchStamped)):
             m.subscribe(self, kind, INPUTS[i], functools.partial(self.arrived, i), self.input_qos)
-        self.get_logger().info(f"{m.TOPIC_TAU_F} matched {matched} subscriber(s); subscribing to the inputs")
+        self.get_logger().info(f"{m.TOPIC_TAU_F} matched {self.pub.get_subscription_count()} subscriber(s); subscribing to the inputs")
 
     def reset(self) -> None:
         """A fresh network and fresh stamp bookkeeping."""

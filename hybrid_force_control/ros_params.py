@@ -244,6 +244,21 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Sequence[str] | Non
     return 0
 
 
+MATCH_PERIOD_S = 0.02  # s between two looks at a start-up condition on the graph (when_matched)
+
+
+def when_matched(node: Node, matched: Callable[[], bool], then: Callable[[], None]):
+    """Call then() once, at the first look (every MATCH_PERIOD_S, on the steady clock) at which
+    matched() holds; returns the timer, which the caller may cancel sooner."""
+    def look() -> None:
+        if matched():
+            timer.cancel()
+            then()
+
+    timer = node.create_timer(MATCH_PERIOD_S, look, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    return timer
+
+
 def on_clock_reset(node: Node, callback: Callable[[], None]) -> object:
     """Call callback when the node's ROS clock jumps back (a new sim run restarts /clock).
 

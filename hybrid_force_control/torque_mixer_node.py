@@ -28,13 +28,12 @@ from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
 from hybrid_force_control.mixer import Mixer, MixerConfig
 from hybrid_force_control.pairing import StampPairer
-from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node
+from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node, when_matched
 from hybrid_force_control.timebase import ns_to_s, setup_realtime
 
 INPUTS = (m.TOPIC_TAU_P, m.TOPIC_TAU_F)
 SOURCES = ("position_controller", "force_controller")
 CHECK_PERIOD_S = 0.005  # s, how often waiting torques are checked against partner_timeout
-MATCH_PERIOD_S = 0.02  # s, how often the torque subscriptions are checked for a match at start-up
 
 
 class TorqueMixerNode(Node):
@@ -51,14 +50,9 @@ class TorqueMixerNode(Node):
         qos = m.input_qos(self)
         setup_realtime(self)
         self.subs = [m.subscribe(self, JointState, INPUTS[i], functools.partial(self.arrived, i), qos) for i in range(2)]
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.match_timer = self.create_timer(MATCH_PERIOD_S, self.advertise_when_matched, clock=steady)
-        self.create_timer(CHECK_PERIOD_S, self.cover_for_silent, clock=steady)
+        self.match_timer = when_matched(self, lambda: all(sub.get_publisher_count() > 0 for sub in self.subs), self.advertise)
+        self.create_timer(CHECK_PERIOD_S, self.cover_for_silent, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._reset_handle = on_clock_reset(self, self.on_new_run)
-
-    def advertise_when_matched(self) -> None:
-        if all(sub.get_publisher_count() > 0 for sub in self.subs):
-            self.advertise()
 
     def advertise(self) -> None:
         """Create the command publisher."""
