@@ -12,7 +12,8 @@ so each figure comes with the floor or reference measured beside it.
 2. batched engine: N runs of the paper RBFLN-HJI scenario with varied plants, over every core; a
    step of the batches against one numpy call at the batch's width.
 3. lockstep over DDS, one process per node, with the recorder: steps/s, and the zero-compute
-   floor (benchmarks/floor.py, same topology and message types) measured right after it; then
+   floor (benchmarks/floor.py, same topology and message types) measured beside it, in
+   LOCKSTEP_PAIRS alternating pairs of which the table shows the median; then
    the same with sim_node and torque_mixer in one process (`--group`), and with the position
    controller in that process too, each against the floor with the same roles grouped.
    The CPU time each process takes per step at the steady state (/proc), the stack's and the
@@ -256,20 +257,53 @@ def hops(bag: Path) -> dict:
     return {label: statistics.median(v) / 1e3 for label, v in spans.items()}
 
 
-def graph(tmp: Path, duration: float, group: str | None = None) -> dict:
-    """The lockstep graph with a process per node, or with the nodes of `group` (a GROUPS key) in one."""
-    bag = tmp / (group.replace(",", "+") if group else "graph")
+LOCKSTEP_PAIRS = 3  # stack/floor pairs per lockstep layout: with one pair, `--group sim_node,torque_mixer` read 0.73 in one bench run and 0.57 in another
+
+
+def alternating(stack: Callable[[int], dict], floor: Callable[[], dict], pairs: int) -> list[dict]:
+    """`pairs` pairs of a stack run, stack(k), and a floor run, each {steps_per_s, ...}: the floor
+    runs second in even pairs and first in odd ones, so that the machine's speed drifting over
+    the stage favours neither. Each pair is {stack, floor, ratio}."""
+    out = []
+    for k in range(pairs):
+        if k % 2:
+            f = floor()
+            s = stack(k)
+        else:
+            s = stack(k)
+            f = floor()
+        out.append({"stack": s, "floor": f, "ratio": s["steps_per_s"] / f["steps_per_s"]})
+    return out
+
+
+def median_pair(pairs: list[dict]) -> dict:
+    """The pair of the median ratio (of two, the higher)."""
+    return sorted(pairs, key=lambda pair: pair["ratio"])[len(pairs) // 2]
+
+
+def graph(tmp: Path, duration: float, group: str | None = None, pairs: int = LOCKSTEP_PAIRS) -> dict:
+    """The lockstep graph with a process per node, or with the nodes of `group` (a GROUPS key) in
+    one, against its floor in alternating pairs; the figures are those of the median pair."""
+    name = group.replace(",", "+") if group else "graph"
     grouping = ["--group", group] if group else []
-    _, peak, cpu = watch([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json", *grouping], stack_node, "sim_node")
     log = "+".join(check_groups([group.split(",")])[0]) if group else "sim_node"
-    rate = steps_per_s(bag.with_name(bag.name + ".logs") / f"{log}.log")
-    floor = floor_rate(executor="events", with_sim=list(GROUPS[group]) if group else [], steps=run_steps(duration))
-    out = {"steps_per_s": rate, "floor_steps_per_s": floor["steps_per_s"], "ratio": rate / floor["steps_per_s"], "rss_kB": peak}
+
+    def stack(k: int) -> dict:
+        bag = tmp / f"{name}_{k}"  # a bag of its own: hfc run refuses an existing one
+        _, peak, cpu = watch([HFC, "run", str(PAPER), "--bag", str(bag), "--duration", str(duration), "--json", *grouping], stack_node, "sim_node")
+        return {"steps_per_s": steps_per_s(bag.with_name(bag.name + ".logs") / f"{log}.log"), "rss_kB": peak, "cpu": cpu, "bag": bag}
+
+    runs = alternating(stack, lambda: floor_rate(executor="events", with_sim=list(GROUPS[group]) if group else [], steps=run_steps(duration)), pairs)
+    mid = median_pair(runs)
+    rate, floor = mid["stack"]["steps_per_s"], mid["floor"]
+    out = {"steps_per_s": rate, "floor_steps_per_s": floor["steps_per_s"], "ratio": mid["ratio"], "rss_kB": mid["stack"]["rss_kB"],
+           "pairs": [{"steps_per_s": p["stack"]["steps_per_s"], "floor_steps_per_s": p["floor"]["steps_per_s"], "ratio": p["ratio"]} for p in runs]}
     if not group:  # CPU per step of each process, the stack's against the floor's
+        cpu = mid["stack"]["cpu"]
         out["cpu_us_per_step"] = {n: 1e6 * v / rate for n, v in cpu.items()}
         out["floor_cpu_us_per_step"] = {n: 1e6 * v / floor["steps_per_s"] for n, v in floor["cpu"].items()}
         out["cores_busy"], out["floor_cores_busy"] = sum(cpu.values()), sum(floor["cpu"].values())
-        out["hops"] = hops(bag)
+        out["hops"] = hops(mid["stack"]["bag"])
         # The floor's step by the same measure: recorded by the stack's recorder, which the floor's rate above does without.
         floor_bag = tmp / "floor"
         floor_rate(executor="events", steps=5000, bag=floor_bag)
@@ -446,6 +480,14 @@ def largest_first(values: dict[str, float], fmt: str) -> str:
     return ", ".join(f"{n} {v:{fmt}}" for n, v in sorted(values.items(), key=lambda kv: -kv[1]))
 
 
+def pairs_label(row: dict) -> str:
+    """', the median of N pairs with its floor (ratios ...)' for a lockstep row of more than one pair."""
+    pairs = row.get("pairs", [])
+    if len(pairs) < 2:
+        return ""
+    return f", the median of {len(pairs)} pairs with its floor (ratios " + ", ".join(f"{p['ratio']:.2f}" for p in sorted(pairs, key=lambda p: p["ratio"])) + ")"
+
+
 def table(r: dict) -> str:
     off = r["offline"]
     lines = [
@@ -479,7 +521,7 @@ def table(r: dict) -> str:
     layouts = [(g, f"{len(NODES)} processes")] + [(r["graph_grouped"][group], f"{len(NODES) - len(roles)} processes (`--group {group}`)")
                                                   for group, roles in GROUPS.items()]
     for row, label in layouts:
-        lines.append(f"| lockstep, {label} + recorder | {row['steps_per_s']:.0f} steps/s | floor {row['floor_steps_per_s']:.0f} steps/s | "
+        lines.append(f"| lockstep, {label} + recorder{pairs_label(row)} | {row['steps_per_s']:.0f} steps/s | floor {row['floor_steps_per_s']:.0f} steps/s | "
                      f"{row['ratio']:.2f} | ≥ 0.8; ≥ 1000 steps/s |")
     cpu, floor_cpu = g["cpu_us_per_step"], g["floor_cpu_us_per_step"]
     lines.append(f"| CPU per lockstep step, 5 processes + recorder, steady state | {sum(cpu.values()):.0f} µs: "
@@ -583,11 +625,12 @@ def run_stages(steps: list[tuple[str, Callable[[], dict]]], r: dict) -> list[str
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="shorter runs (2 s graph runs, 200 batched runs)")
+    parser.add_argument("--quick", action="store_true", help="shorter runs (2 s graph runs, one stack/floor pair per layout, 200 batched runs)")
     parser.add_argument("--update-readme", action="store_true", help="replace the README's benchmark block with this run's table")
     args = parser.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     duration = 2.0 if args.quick else 10.0
+    pairs = 1 if args.quick else LOCKSTEP_PAIRS
     r: dict = {"machine": machine(), "load_start": ", ".join(f"{v:.2f}" for v in os.getloadavg())}
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
@@ -596,8 +639,8 @@ def main(argv: list[str] | None = None) -> int:
             ("instructions", lambda: instructions.measure([PAPER, PD], 2.0 if args.quick else None)),
             ("messages", message_costs),
             ("batched", lambda: batched(200 if args.quick else 1000)),
-            ("graph", lambda: graph(tmp, duration)),
-            ("graph_grouped", lambda: {group: graph(tmp, duration, group) for group in GROUPS}),
+            ("graph", lambda: graph(tmp, duration, pairs=pairs)),
+            ("graph_grouped", lambda: {group: graph(tmp, duration, group, pairs) for group in GROUPS}),
             ("callbacks", lambda: callbacks.measure(PAPER, min(duration, 8.0))),
             ("composed", lambda: composed(tmp, duration)),
             ("realtime_composed", lambda: repeated(lambda k: realtime(tmp, min(duration, 5.0), True, k))),

@@ -114,6 +114,30 @@ def test_real_time_rows_show_the_median_run_and_every_rate():
     assert suite.repeated(lambda k: run(k)) == {"runs": [run(k) for k in range(suite.RT_RUNS)]}
 
 
+def test_lockstep_pairs_alternate_which_runs_first_and_the_row_is_the_median_pair():
+    """make bench measures each lockstep layout in suite.LOCKSTEP_PAIRS pairs with its floor, the
+    floor second in even pairs and first in odd ones; the table's figures are the median pair's."""
+    order = []
+    stack_rates, floor_rates = iter([800.0, 1000.0, 900.0]), iter([1000.0, 1000.0, 1000.0])
+
+    def stack(k):
+        order.append(f"stack {k}")
+        return {"steps_per_s": next(stack_rates)}
+
+    def floor():
+        order.append("floor")
+        return {"steps_per_s": next(floor_rates)}
+
+    pairs = suite.alternating(stack, floor, 3)
+    assert order == ["stack 0", "floor", "floor", "stack 1", "stack 2", "floor"]
+    assert [p["ratio"] for p in pairs] == [0.8, 1.0, 0.9]
+    assert suite.median_pair(pairs) is pairs[2]
+    assert suite.median_pair(pairs[:2]) is pairs[1]  # of two, the higher
+    row = {"pairs": [{"ratio": p["ratio"]} for p in pairs]}
+    assert suite.pairs_label(row) == ", the median of 3 pairs with its floor (ratios 0.80, 0.90, 1.00)"
+    assert suite.pairs_label({"pairs": row["pairs"][:1]}) == ""
+
+
 def test_each_real_time_run_records_a_bag_of_its_own(tmp_path):
     """hfc run refuses an existing bag, so a second run into the first one's would report the first one's log again."""
     suite.repeated(lambda k: suite.realtime(tmp_path, 0.2, False, k), runs=2)
