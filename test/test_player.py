@@ -12,7 +12,9 @@ import signal
 import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
+from typing import Callable
 
 import pytest
 import rclpy
@@ -30,7 +32,7 @@ from std_srvs.srv import SetBool, Trigger
 from hybrid_force_control.bag import BagReader, BagWriter, message_definition, qos_profiles_yaml
 from hybrid_force_control.graph import executable, ros_environment
 from hybrid_force_control.messages import stamp_ns
-from rosutil import CONFIG, Probe, probe, processes
+from rosutil import CALL_RETRY_S, CONFIG, Probe, probe, processes
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, via rosidl_parser
 
@@ -115,7 +117,7 @@ class Player:
     """The player's services, called from the probe; fails naming the log if the player died."""
 
     SERVICES = {"pause": Trigger, "resume": Trigger, "toggle_paused": Trigger, "play_next": Trigger, "set_paused": SetBool}
-    REPEATABLE = {"pause", "resume", "set_paused"}
+    REPEATABLE = {"pause"}  # playback starts through resume(), which watches for it
 
     def __init__(self, p: Probe, proc: subprocess.Popen, log: Path) -> None:
         self.p, self.proc, self.log = p, proc, log
@@ -138,13 +140,11 @@ class Player:
         self.until(lambda: all(r.sub.get_publisher_count() > 0 for r in rx), "the player's publishers")
         self.until(lambda: all(c.service_is_ready() for c in self.clients.values()), "the player's services")
 
-    def call(self, name: str, data: bool | None = None):
+    def call(self, name: str):
         """The player's answer. A request that gives the same state and answer when repeated is sent
         again until answered (Probe.call: rmw_fastrtps may drop a new client's first response);
         play_next and toggle_paused would act twice, so they are sent once."""
         request = self.SERVICES[name].Request()
-        if data is not None:
-            request.data = data
         if name in self.REPEATABLE:
             try:
                 return self.p.call(self.clients[name], request, TIMEOUT, f"the answer of ~/{name}")
@@ -154,6 +154,35 @@ class Player:
         future = self.clients[name].call_async(request)
         self.until(future.done, f"the answer of ~/{name}")
         return future.result()
+
+    def resume(self, started: Callable[[], bool], name: str = "resume") -> None:
+        """Start playback with ~/resume (or set_paused(false)), sent again until it is answered
+        with success or playback shows: started() is true, or the player finished the bag.
+
+        A request whose answer rmw_fastrtps dropped (Probe.call) has still resumed the player,
+        which can play a short bag to its end and exit before a second request is sent; what
+        the test then sees is the playback itself."""
+        request = self.SERVICES[name].Request()
+        if name == "set_paused":
+            request.data = False
+        client = self.clients[name]
+        self.until(client.service_is_ready, f"service {client.srv_name}")
+        end = time.monotonic() + TIMEOUT
+        while True:
+            future = client.call_async(request)
+            wait = min(CALL_RETRY_S, max(end - time.monotonic(), 0.0))
+            try:
+                self.until(lambda: future.done() or started() or self.proc.poll() == 0, f"the answer of ~/{name}", wait)
+            except AssertionError:
+                client.remove_pending_request(future)
+                if time.monotonic() >= end:
+                    raise
+                continue
+            if future.done():
+                assert future.result().success, future.result().message
+            else:
+                client.remove_pending_request(future)
+            return
 
     def finish(self) -> None:
         """Wait for the player to reach the end of the bag and exit with status 0."""
@@ -183,7 +212,7 @@ def test_timing_follows_the_recording_scaled_by_rate(tmp_path: Path, rate: float
         with processes(play(tmp_path / "play.log", bag, "--rate", rate, "--start-paused")) as procs:
             pl = Player(p, procs[0], tmp_path / "play.log")
             pl.connect(rx)
-            assert pl.call("resume").success
+            pl.resume(lambda: len(rx.data) > 0)
             pl.finish()
             p.spin_until(lambda: len(rx.data) == N_DATA, 5.0, "every message")
     assert rx.data == [r.data for r in recorded]
@@ -213,7 +242,7 @@ def test_clock_drives_a_sim_time_node(tmp_path: Path, offline_bag: Path) -> None
                 assert p.node.count_publishers("/clock") == 1  # the recorded /clock is not replayed
                 # Paused at the start: /clock holds the bag's start time (offline bags start at 0).
                 assert deserialize_message(clock.data[-1], Clock).clock.sec == 0 == deserialize_message(clock.data[-1], Clock).clock.nanosec
-                assert pl.call("resume").success
+                pl.resume(lambda: len(seen) > 0)
                 pl.finish()
                 p.spin_until(lambda: len(seen) == len(stamps), 5.0, "every joint state")
                 p.spin_for(0.2)  # the final /clock
@@ -244,7 +273,7 @@ def test_topic_filter_and_remap(tmp_path: Path, offline_bag: Path) -> None:
             pl = Player(p, procs[0], tmp_path / "play.log")
             pl.connect(rx_joints, rx_remapped)
             assert p.node.count_publishers("/ft_sensor/wrench") == 0 and p.node.count_publishers("/ee_pose") == 0
-            assert pl.call("resume").success
+            pl.resume(lambda: len(rx_joints.data) > 0)
             pl.finish()
             p.spin_until(lambda: len(rx_joints.data) == len(joints) and len(rx_remapped.data) == len(wrenches), 5.0, "every message")
     assert rx_joints.data == joints
@@ -267,7 +296,7 @@ def test_start_offset_skips_the_first_part_of_an_independent_mcap(tmp_path: Path
         with processes(player(tmp_path / "player.log", f"bag_path:={path}", "start_offset:=0.475", "start_paused:=true")) as procs:
             pl = Player(p, procs[0], tmp_path / "player.log")
             pl.connect(rx)
-            assert pl.call("resume").success
+            pl.resume(lambda: len(rx.data) > 0)
             pl.finish()
             p.spin_until(lambda: len(rx.data) >= 10, 5.0, "the messages after the offset")
     assert [deserialize_message(d, String).data for d in rx.data] == [f"m{k}" for k in range(10, 20)]
@@ -299,7 +328,7 @@ def test_pause_resume_and_play_next_through_the_services(tmp_path: Path) -> None
             at_pause = len(rx.data)
             p.spin_for(2 * QUIET)
             assert len(rx.data) == at_pause < n, "messages arrived while paused"
-            assert pl.call("set_paused", False).success
+            pl.resume(lambda: len(rx.data) > at_pause, "set_paused")
             pl.finish()
             p.spin_until(lambda: len(rx.data) == n, 5.0, "every message")
     assert rx.data == [r.data for r in recorded]
