@@ -37,6 +37,7 @@ from rosutil import CALL_RETRY_S, CONFIG, Probe, probe, processes
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, via rosidl_parser
 
 TIMEOUT = 20.0  # s, for discovery, service answers and the player's start-up on a loaded machine
+SERVICE_SETTLE_S = 0.5  # s between the services being up and the first request (Player.services_up)
 QUIET = 0.4  # s, how long nothing must arrive to count as "nothing is published"
 MS = 1_000_000  # ns
 DATA = "/hfc_play/data"
@@ -138,7 +139,15 @@ class Player:
     def connect(self, *rx: Raw) -> None:
         """Wait until every receiver is matched with the player and every service is up."""
         self.until(lambda: all(r.sub.get_publisher_count() > 0 for r in rx), "the player's publishers")
+        self.services_up()
+
+    def services_up(self) -> None:
+        """Wait until every service is up, then SERVICE_SETTLE_S more: service_is_ready() says that
+        this side has matched the player's endpoints, and the player answers only a client whose
+        response reader it has matched too (Probe.call); a request sent at once is the one whose
+        answer is most likely dropped, and play_next and toggle_paused are not sent again."""
         self.until(lambda: all(c.service_is_ready() for c in self.clients.values()), "the player's services")
+        self.p.spin_for(SERVICE_SETTLE_S)
 
     def call(self, name: str):
         """The player's answer. A request that gives the same state and answer when repeated is sent
@@ -351,7 +360,8 @@ def test_transient_local_only_where_every_offer_was_and_ctrl_c_stops_cleanly(tmp
     with probe() as p:
         with processes(play(tmp_path / "play.log", tmp_path / "bag", "--start-paused")) as procs:
             pl = Player(p, procs[0], tmp_path / "play.log")
-            pl.until(lambda: all(p.node.count_publishers(t) for t in offers) and all(c.service_is_ready() for c in pl.clients.values()), "the player")
+            pl.until(lambda: all(p.node.count_publishers(t) for t in offers), "the player's publishers")
+            pl.services_up()
             durability = {t: p.node.get_publishers_info_by_topic(t)[0].qos_profile.durability for t in offers}
             assert durability == {"/hfc_play/latched": QoSDurabilityPolicy.TRANSIENT_LOCAL, "/hfc_play/mixed": QoSDurabilityPolicy.VOLATILE, "/hfc_play/plain": QoSDurabilityPolicy.VOLATILE}
             for _ in offers:
