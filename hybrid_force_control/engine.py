@@ -105,22 +105,23 @@ WIDTH = 2 * len(PAIRS) + len(SCALARS)
 def run(scenario: Scenario, progress: Callable[[int, int], None] | None = None) -> Run:
     """Run the scenario for sim.duration and return every signal.
 
-    Each step's signals go into one flat buffer of floats as they come, not into tuples kept to
-    the end, which the garbage collector would walk again and again and which would then need
-    converting one by one. Every value is a float, an int below 2^53 (n_units) or a bool, so
-    the buffer holds each exactly.
+    Each step's signals go into a row of one preallocated table of floats as they come, not into
+    tuples kept to the end, which the garbage collector would walk again and again and which
+    would then need converting one by one. numpy fills a row from a tuple in one call, with
+    fewer instructions than array("d").extend, which parses each value on its own (3.1k fewer
+    a step of the paper scenario, of 208k, counted by callgrind). Every value is a float, an
+    int below 2^53 (n_units) or a bool, so the table holds each exactly.
     """
     loop = ClosedLoop.of(scenario)
     n = scenario.sim.steps
-    values, stamps = array("d"), array("q")
-    put, stamp = values.extend, stamps.append
+    table, stamps = np.empty((n, WIDTH)), array("q")
+    stamp = stamps.append
     for k in range(n):
         m, t, tau_p, tau_f, tau, fs = loop.step()
         stamp(m.t_ns)
-        put((*m.q, *m.dq, *m.r, *m.f, *tau_p, *tau_f, *tau, *fs))
+        table[k] = (*m.q, *m.dq, *m.r, *m.f, *tau_p, *tau_f, *tau, *fs)
         if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == n):
             progress(k + 1, n)
-    table = np.frombuffer(values, dtype=float).reshape(n, WIDTH)
     pairs = {name: table[:, 2 * i:2 * i + 2].copy() for i, name in enumerate(PAIRS)}
     column = {name: table[:, 2 * len(PAIRS) + i].copy() for i, name in enumerate(SCALARS)}
     column["n_units"], column["in_contact"] = column["n_units"].astype(np.int64), column["in_contact"].astype(bool)

@@ -175,7 +175,8 @@ class ForceController:
                 omega_r = mr0 * (dx - self.dr_prev[0]) / dt + mr1 * (dy - self.dr_prev[1]) / dt + cr0 * dx + cr1 * dy + g_r + f_n - self.U_prev
                 net.grow(X, nearest, omega_r - self.nn_prev, t, learning)
             net.prune(phi, in_contact)
-            nn = ops.where(in_contact, nn, 0.0)
+            if guarded:  # in contact at all times otherwise
+                nn = ops.where(in_contact, nn, 0.0)
         if guarded:
             U = ops.where(in_contact, U, mr0 * c.approach_gain * (c.approach_speed - dx) + g_r)  # bounded-speed approach
         self.dr_prev, self.U_prev, self.nn_prev = (dx, dy), U, nn

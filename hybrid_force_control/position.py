@@ -92,8 +92,10 @@ class PositionController:
             return tau1, tau2
         det = j00 * j11 - j01 * j10
         singular = ops.abs(det) < SINGULAR_DET  # stretched or folded arm: no Cartesian split, (2.2) as it is
-        if ops is SCALAR and singular:
-            return tau1, tau2
-        det = ops.where(singular, 1.0, det)
-        F_y = (j00 * tau2 - j01 * tau1) / det  # y of the Cartesian force that tau exerts, J^-T tau
+        if ops is SCALAR:  # one run: a branch, where a batch needs its masks
+            if singular:
+                return tau1, tau2
+            F_y = (j00 * tau2 - j01 * tau1) / det  # y of the Cartesian force that tau exerts, J^-T tau
+            return j10 * F_y, j11 * F_y
+        F_y = (j00 * tau2 - j01 * tau1) / ops.where(singular, 1.0, det)
         return ops.where(singular, tau1, j10 * F_y), ops.where(singular, tau2, j11 * F_y)

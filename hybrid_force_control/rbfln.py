@@ -96,13 +96,15 @@ class Rbfln:
         """(phi, nearest): hidden outputs phi[j], and the scaled distance to the nearest centre (inf if none)."""
         s0, s1, s2, s3 = self.scale
         x0, x1, x2, x3 = X
-        phi, nearest2 = [], math.inf
+        phi, nearest2, exp = [], math.inf, math.exp
+        append = phi.append
         for (c0, c1, c2, c3), w in zip(self.centres, self.widths):
             d0, d1, d2, d3 = s0 * (x0 - c0), s1 * (x1 - c1), s2 * (x2 - c2), s3 * (x3 - c3)
             d = d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3
-            nearest2 = min(nearest2, d)
+            if d < nearest2:  # min() as a comparison, without a call per unit
+                nearest2 = d
             e = d / (w * w)
-            phi.append(math.exp(-e) if e <= PHI_CUTOFF else 0.0)
+            append(exp(-e) if e <= PHI_CUTOFF else 0.0)
         return phi, math.sqrt(nearest2)
 
     def output(self, phi: list, X: tuple) -> float:
@@ -156,16 +158,10 @@ class Rbfln:
         if len(phi) < len(W):
             contribution += [0.0] * (len(W) - len(phi))
         bound = self.ran.prune_threshold * max(contribution)
-        idle = self.idle_steps
+        # a unit at or below the bound is idle once more (with a peak of 0 every unit is), the others not
+        self.idle_steps = idle = [n + 1 if c <= bound else 0 for n, c in zip(self.idle_steps, contribution)]
         window = self.ran.prune_window
-        drop = False
-        for j, c in enumerate(contribution):
-            if c <= bound:  # with a peak of 0 every unit is idle
-                idle[j] += 1
-                drop = drop or idle[j] >= window
-            else:
-                idle[j] = 0
-        if not drop:
+        if max(idle) < window:
             return 0
         keep = [n < window for n in idle]
         for name in ("centres", "widths", "W", "idle_steps"):

@@ -111,6 +111,7 @@ class Simulator:
         self.dt_ns = sim.dt_ns
         self._dt = ns_to_s(self.dt_ns)  # s
         self.k = 0
+        self.t_ns = 0  # ns, k dt: kept with k (read at every step by measure() and advance())
         q1, q2 = inverse_kinematics(plant.arm, np.array([sim.start_x, sim.start_y]), sim.elbow).tolist() if lanes is None else \
             ik(plant.arm, np.full(lanes, sim.start_x), np.full(lanes, sim.start_y), elbow_sign(sim.elbow), ops)
         zero = 0.0 if lanes is None else np.zeros(lanes)
@@ -126,10 +127,6 @@ class Simulator:
     def plant(self, plant: Plant) -> None:
         self._plant = plant
         self._dynamics = dynamics(plant, self.ops)
-
-    @property
-    def t_ns(self) -> int:
-        return self.k * self.dt_ns
 
     def measure(self) -> Measurement:
         r, f = self._dynamics.measure(*self.q, *self.dq)
@@ -167,6 +164,7 @@ class Simulator:
         self.q, self.dq = q, dq
         self.tau = tau
         self.k += 1
+        self.t_ns = self.k * self.dt_ns
 
 
 def safe_torque(params: SimNodeParams, dq: tuple) -> tuple:
