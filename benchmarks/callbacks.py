@@ -115,8 +115,9 @@ def measure(config: Path, duration: float) -> dict:
         prefix = wrapped_prefix(tmp / "prefix", env)
         env["AMENT_PREFIX_PATH"] = os.pathsep.join((str(prefix), env["AMENT_PREFIX_PATH"]))
         hfc = Path(sys.executable).parent / "hfc"
-        subprocess.run([str(hfc), "run", str(config), "--duration", str(duration), "--bag", str(tmp / "bag"), "--json"],
-                       env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        run = subprocess.run([str(hfc), "run", str(config), "--duration", str(duration), "--bag", str(tmp / "bag"), "--json"],
+                             env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        warnings = [line for line in run.stderr.splitlines() if line.startswith("hfc: warning:")]
         steps = round(duration / load_scenario(config).sim.dt)
         nodes = {}
         for name in NODES:
@@ -124,7 +125,8 @@ def measure(config: Path, duration: float) -> dict:
             if not timing.exists():  # written at the node's exit: it did not exit normally
                 log = tmp / "bag.logs" / f"{name}.log"
                 tail = log.read_text(errors="replace").strip().splitlines()[-3:] if log.exists() else ["no log"]
-                raise RuntimeError(f"{name} wrote no timings (it did not exit normally); its log ends: " + " / ".join(tail))
+                raise RuntimeError(f"{name} wrote no timings (it did not exit normally); its log ends: " + " / ".join(tail)
+                                   + "".join(f"; {w}" for w in warnings))
             s = json.loads(timing.read_text())
             nodes[name] = {"callbacks_per_step": s["callbacks"] / steps, "python_us": 1e6 * s["python_s"] / steps,
                            "publish_us": 1e6 * s["publish_s"] / steps, "publishes_per_step": s["publishes"] / steps}

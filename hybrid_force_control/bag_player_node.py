@@ -49,7 +49,7 @@ from hybrid_force_control.bag import SERIALIZATION_FORMAT, BagError, BagReader, 
 from hybrid_force_control.config import PlayerConfig
 from hybrid_force_control.messages import TOPIC_CLOCK, to_time
 from hybrid_force_control.params import ConfigError
-from hybrid_force_control.ros_params import NodeParameters
+from hybrid_force_control.ros_params import NodeParameters, dump_stacks_on_signal
 
 NODE_NAME = "bag_player"
 ACK_TIMEOUT_S = 2.0  # s, the longest the player waits at the end for the last messages' acks
@@ -385,6 +385,7 @@ def main(args: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    dump_stacks_on_signal()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     status = 0

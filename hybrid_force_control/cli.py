@@ -133,6 +133,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         else:
             result = run_graph(args.config, bag, args.mode, progress=show, overrides=ros_overrides(overrides), groups=groups)
             how = f"{args.mode} graph run" + "".join(f", {'+'.join(g)} in one process" for g in groups)
+            for warning in result.warnings:
+                print(f"hfc: warning: {warning}", file=sys.stderr)
         write_parameter_file(params, bag / SCENARIO_FILE)
         if bar:
             bar.at(scenario.sim.duration)

@@ -26,6 +26,8 @@ NODES = ("mcap_recorder", "position_controller", "force_controller", "torque_mix
 CONTAINER = "container"
 STOP_GRACE_S = 1.0  # s, for the recorder to take the last messages after the sim ends
 STOP_TIMEOUT_S = 10.0  # s, for a node to exit after SIGINT before it is killed
+STACKS_SIGNAL = signal.SIGUSR1  # a node writes every thread's Python stack to its log on this (ros_params.dump_stacks_on_signal)
+STACKS_WAIT_S = 1.0  # s from STACKS_SIGNAL to SIGKILL
 
 
 def ros_environment() -> dict[str, str]:
@@ -49,15 +51,26 @@ def run_environment(mode: str) -> dict[str, str]:
 
 def stop_processes(procs: Sequence[subprocess.Popen], sig: int = signal.SIGINT, timeout: float = STOP_TIMEOUT_S) -> list[int]:
     """Send sig to every process still running, in order; wait for all of them together for
-    up to timeout s, SIGKILL what has not exited; return their exit codes."""
+    up to timeout s; return their exit codes.
+
+    A process still running then gets STACKS_SIGNAL, on which a node writes where each of its
+    threads is to its log, and SIGKILL STACKS_WAIT_S later (exit code -9): the log says where
+    it hung. (A process without the handler ends on STACKS_SIGNAL itself.)"""
     for p in procs:
         if p.poll() is None:
             p.send_signal(sig)
     deadline = time.monotonic() + timeout
+    stuck = []
     for p in procs:
         try:
             p.wait(timeout=max(deadline - time.monotonic(), 0.1))
         except subprocess.TimeoutExpired:
+            stuck.append(p)
+    if stuck:
+        for p in stuck:
+            p.send_signal(STACKS_SIGNAL)
+        time.sleep(STACKS_WAIT_S)
+        for p in stuck:
             p.kill()
             p.wait()
     return [p.returncode for p in procs]
@@ -105,6 +118,7 @@ class GraphRun:
     logs: Path
     returncodes: dict[str, int] = field(default_factory=dict)
     wall_s: float = 0.0
+    warnings: list[str] = field(default_factory=list)  # nodes that did not stop cleanly
 
 
 class Graph:
@@ -222,6 +236,13 @@ def run_graph(
     finally:
         rclpy.try_shutdown(context=context)
     result.wall_s = time.monotonic() - started
+    for label, names in graph.members.items():  # the run is in the bag; a node that did not stop cleanly is worth a word
+        code, log = result.returncodes.get(names[0]), graph.logs / f"{label}.log"
+        if code in (-signal.SIGKILL, -STACKS_SIGNAL):  # the latter: it had no handler left, so it was exiting
+            result.warnings.append(f"{label} did not exit within {STOP_TIMEOUT_S:g} s of SIGINT and was killed; see {log}"
+                                   + (", which ends with where its threads were" if code == -signal.SIGKILL else ""))
+        elif code and "sim_node" not in names:
+            result.warnings.append(f"{label} exited with status {code}; see {log}")
     if result.returncodes.get("sim_node") != 0:
         log = graph.log_of("sim_node")
         raise ConfigError(f"sim_node exited with status {result.returncodes.get('sim_node')}{last_error(log)}; see {log}")

@@ -45,7 +45,7 @@ from hybrid_force_control import intraprocess
 from hybrid_force_control.bag import BagError, BagWriter, message_class, qos_profiles_yaml
 from hybrid_force_control.config import RecorderConfig
 from hybrid_force_control.params import ConfigError
-from hybrid_force_control.ros_params import NodeParameters, take_waiting
+from hybrid_force_control.ros_params import NodeParameters, dump_stacks_on_signal, take_waiting
 
 BATCH_S = 0.01  # s between a wake-up and the take of everything queued
 DRAIN_QUIET_S = 0.2  # s without a message that ends the drain after a stop signal
@@ -196,6 +196,7 @@ def main(args: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    dump_stacks_on_signal()
     node = None
     logger = rclpy.logging.get_logger("mcap_recorder")
     try:

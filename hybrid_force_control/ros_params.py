@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import array
 import dataclasses
+import faulthandler
 import functools
 import signal
 import sys
@@ -203,6 +204,14 @@ def spin_until(nodes: Sequence[Node], done: Future, stop: threading.Event) -> No
         executor.shutdown(timeout_sec=1.0)
 
 
+def dump_stacks_on_signal() -> None:
+    """Write every thread's Python stack to stderr (the node's log) on graph.STACKS_SIGNAL, which a
+    node gets when it has not exited in time after SIGINT, just before it is killed."""
+    from hybrid_force_control.graph import STACKS_SIGNAL
+
+    faulthandler.register(STACKS_SIGNAL, all_threads=True)
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Init rclpy, spin the node that factory builds, and shut down cleanly (Jazzy-safe)."""
     return run_nodes([factory], args)
@@ -222,6 +231,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Sequence[str] | Non
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    dump_stacks_on_signal()
     nodes: list[Node] = []
     try:
         for factory in factories:

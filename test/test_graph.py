@@ -9,8 +9,10 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -20,10 +22,10 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagReader, decode
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.engine import run as run_offline
-from hybrid_force_control.graph import CONTAINER, NODES, PACKAGE, executable, ros_environment
+from hybrid_force_control.graph import CONTAINER, NODES, PACKAGE, STACKS_SIGNAL, executable, ros_environment, stop_processes
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.runbag import signals_from_bag
-from rosutil import CONFIG, SIGINT_HOLD, SIGINT_RUN_S, interrupt_run
+from rosutil import CONFIG, SIGINT_HOLD, SIGINT_RUN_S, interrupt_run, probe, processes, start
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
 
@@ -190,6 +192,50 @@ def test_sigint_stops_every_node_and_leaves_a_readable_bag(tmp_path):
     states = [r for r in BagReader(bag).messages(topics=[m.TOPIC_JOINT_STATES])]
     assert 0 < len(states) < round(SIGINT_RUN_S * 1000)
     assert [m.stamp_ns(decode(r)) for r in states] == [k * 1_000_000 for k in range(len(states))]
+
+
+HANGS_ON_STOP = """
+import signal, time
+from hybrid_force_control.ros_params import dump_stacks_on_signal
+signal.signal(signal.SIGINT, signal.SIG_IGN)  # a node that does not stop
+dump_stacks_on_signal()
+def waiting_forever():
+    print("ready", flush=True)
+    while True:
+        time.sleep(0.05)
+waiting_forever()
+"""
+
+
+def wait_for_text(log: Path, text: str, what: str, timeout: float = 30.0) -> None:
+    end = time.monotonic() + timeout
+    while not (log.exists() and text in log.read_text(errors="replace")):
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        time.sleep(0.05)
+
+
+def test_a_process_that_does_not_stop_is_killed_after_writing_where_it_hung(tmp_path):
+    """stop_processes: a process still running after the timeout writes its threads' stacks (the
+    stacks signal, as every node registers it) and is then killed."""
+    log = tmp_path / "hangs.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-c", HANGS_ON_STOP], stdout=out, stderr=subprocess.STDOUT, env=ros_environment())
+    with processes(proc):
+        wait_for_text(log, "ready", "the process to start")
+        assert stop_processes([proc], timeout=0.5) == [-signal.SIGKILL]
+    text = log.read_text()
+    assert "most recent call first" in text and "in waiting_forever" in text, text
+
+
+def test_a_node_writes_its_threads_stacks_on_the_stacks_signal_and_runs_on(tmp_path):
+    """The stacks signal makes a running node write where its threads are to its log; it keeps running and stops on SIGINT with status 0."""
+    log = tmp_path / "torque_mixer.log"
+    with probe() as p, processes(start("torque_mixer", CONFIG / "paper_pd.yaml", log=log)) as procs:
+        p.spin_until(lambda: "torque_mixer" in p.node.get_node_names(), 30.0, "the torque_mixer node")
+        procs[0].send_signal(STACKS_SIGNAL)
+        wait_for_text(log, "in spin_until", "the node's stacks")  # its main thread, in ros_params.spin_until
+        assert procs[0].poll() is None
+        assert stop_processes(procs) == [0]
 
 
 def test_graph_run_stops_where_the_state_leaves_the_guards_range(tmp_path):
