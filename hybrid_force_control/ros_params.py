@@ -32,6 +32,7 @@ from rclpy.subscription import Subscription
 from rclpy.task import Future
 
 from hybrid_force_control.config import NODE_PARAMS, ROS_BUILTIN, build_node_config, node_parameter_names, read_parameter_file
+from hybrid_force_control.graph import STACKS_SIGNAL
 from hybrid_force_control.params import ConfigError, kind
 
 
@@ -207,8 +208,6 @@ def spin_until(nodes: Sequence[Node], done: Future, stop: threading.Event) -> No
 def dump_stacks_on_signal() -> None:
     """Write every thread's Python stack to stderr (the node's log) on graph.STACKS_SIGNAL, which a
     node gets when it has not exited in time after SIGINT, just before it is killed."""
-    from hybrid_force_control.graph import STACKS_SIGNAL
-
     faulthandler.register(STACKS_SIGNAL, all_threads=True)
 
 
