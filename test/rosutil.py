@@ -42,7 +42,7 @@ class Probe:
                 raise AssertionError(f"timed out after {timeout} s waiting for {what}")
             self.executor.spin_once(timeout_sec=0.02)
 
-    def call(self, client, request, timeout: float, what: str):
+    def call(self, client, request, timeout: float, what: str, settled: Callable[[], bool] | None = None):
         """The response of client's service to request, sent again every CALL_RETRY_S until one comes.
 
         rmw_fastrtps sends a response only once the client's response reader has matched the
@@ -50,18 +50,25 @@ class Probe:
         response"); service_is_ready() says only that the request side has matched. On a loaded
         machine the first response can so be lost. The requests here (get, set, describe) give
         the same answer when repeated.
+
+        A request whose lost answer hides that it acted gives settled(), true once its effect
+        shows: the wait then ends with None instead of the response.
         """
         self.spin_until(client.service_is_ready, timeout, f"service {client.srv_name}")
         end = time.monotonic() + timeout
         while True:
             future = client.call_async(request)
             try:
-                self.spin_until(future.done, min(CALL_RETRY_S, max(end - time.monotonic(), 0.0)), what)
-                return future.result()
+                self.spin_until(lambda: future.done() or (settled is not None and settled()), min(CALL_RETRY_S, max(end - time.monotonic(), 0.0)), what)
             except AssertionError:
                 client.remove_pending_request(future)
                 if time.monotonic() >= end:
                     raise AssertionError(f"timed out after {timeout} s waiting for {what}") from None
+                continue
+            if future.done():
+                return future.result()
+            client.remove_pending_request(future)
+            return None
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -96,6 +103,18 @@ def wait_matched(p: Probe, pubs, inboxes, settle: float = 0.0) -> None:
     p.spin_until(lambda: all(x.get_subscription_count() > 0 for x in pubs) and all(i.sub.get_publisher_count() > 0 for i in inboxes),
                  CONNECT_TIMEOUT, "the node to connect")
     p.spin_for(settle)
+
+
+def wait_until(condition: Callable[[], bool], timeout: float, what: str, proc: subprocess.Popen | None = None) -> None:
+    """Poll condition() until it is true (no spinning); fail naming `what` after timeout s, or
+    as soon as proc, if given, has exited."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the process {proc.args} exited with {proc.returncode} while waiting for {what}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.02)
 
 
 @contextlib.contextmanager

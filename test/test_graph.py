@@ -12,7 +12,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -25,7 +24,7 @@ from hybrid_force_control.engine import run as run_offline
 from hybrid_force_control.graph import CONTAINER, NODES, PACKAGE, STACKS_SIGNAL, executable, ros_environment, stop_processes
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.runbag import signals_from_bag
-from rosutil import CONFIG, SIGINT_HOLD, SIGINT_RUN_S, interrupt_run, probe, processes, start
+from rosutil import CONFIG, SIGINT_HOLD, SIGINT_RUN_S, interrupt_run, probe, processes, start, wait_until
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
 
@@ -207,13 +206,6 @@ waiting_forever()
 """
 
 
-def wait_for_text(log: Path, text: str, what: str, timeout: float = 30.0) -> None:
-    end = time.monotonic() + timeout
-    while not (log.exists() and text in log.read_text(errors="replace")):
-        assert time.monotonic() < end, f"timed out waiting for {what}"
-        time.sleep(0.05)
-
-
 def test_a_process_that_does_not_stop_is_killed_after_writing_where_it_hung(tmp_path):
     """stop_processes: a process still running after the timeout writes its threads' stacks (the
     stacks signal, as every node registers it) and is then killed."""
@@ -221,7 +213,7 @@ def test_a_process_that_does_not_stop_is_killed_after_writing_where_it_hung(tmp_
     with open(log, "wb") as out:
         proc = subprocess.Popen([sys.executable, "-c", HANGS_ON_STOP], stdout=out, stderr=subprocess.STDOUT, env=ros_environment())
     with processes(proc):
-        wait_for_text(log, "ready", "the process to start")
+        wait_until(lambda: "ready" in log.read_text(), 30.0, "the process to start", proc)
         assert stop_processes([proc], timeout=0.5) == [-signal.SIGKILL]
     text = log.read_text()
     assert "most recent call first" in text and "in waiting_forever" in text, text
@@ -233,7 +225,7 @@ def test_a_node_writes_its_threads_stacks_on_the_stacks_signal_and_runs_on(tmp_p
     with probe() as p, processes(start("torque_mixer", CONFIG / "paper_pd.yaml", log=log)) as procs:
         p.spin_until(lambda: "torque_mixer" in p.node.get_node_names(), 30.0, "the torque_mixer node")
         procs[0].send_signal(STACKS_SIGNAL)
-        wait_for_text(log, "in spin_until", "the node's stacks")  # its main thread, in ros_params.spin_until
+        wait_until(lambda: "in spin_until" in log.read_text(), 30.0, "the node's stacks", procs[0])  # its main thread, in ros_params.spin_until
         assert procs[0].poll() is None
         assert stop_processes(procs) == [0]
 

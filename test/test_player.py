@@ -12,7 +12,6 @@ import signal
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Callable
 
@@ -32,7 +31,7 @@ from std_srvs.srv import SetBool, Trigger
 from hybrid_force_control.bag import BagReader, BagWriter, message_definition, qos_profiles_yaml
 from hybrid_force_control.graph import executable, ros_environment
 from hybrid_force_control.messages import stamp_ns
-from rosutil import CALL_RETRY_S, CONFIG, Probe, probe, processes
+from rosutil import CONFIG, Probe, probe, processes
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, via rosidl_parser
 
@@ -155,14 +154,18 @@ class Player:
         play_next and toggle_paused would act twice, so they are sent once."""
         request = self.SERVICES[name].Request()
         if name in self.REPEATABLE:
-            try:
-                return self.p.call(self.clients[name], request, TIMEOUT, f"the answer of ~/{name}")
-            except AssertionError:
-                self.alive()  # a dead player says so, with its log
-                raise
+            return self._repeated(name, request)
         future = self.clients[name].call_async(request)
         self.until(future.done, f"the answer of ~/{name}")
         return future.result()
+
+    def _repeated(self, name: str, request, settled: Callable[[], bool] | None = None):
+        """Probe.call on the player's service `name`; a dead player says so, with its log."""
+        try:
+            return self.p.call(self.clients[name], request, TIMEOUT, f"the answer of ~/{name}", settled)
+        except AssertionError:
+            self.alive()
+            raise
 
     def resume(self, started: Callable[[], bool], name: str = "resume") -> None:
         """Start playback with ~/resume (or set_paused(false)), sent again until it is answered
@@ -174,24 +177,8 @@ class Player:
         request = self.SERVICES[name].Request()
         if name == "set_paused":
             request.data = False
-        client = self.clients[name]
-        self.until(client.service_is_ready, f"service {client.srv_name}")
-        end = time.monotonic() + TIMEOUT
-        while True:
-            future = client.call_async(request)
-            wait = min(CALL_RETRY_S, max(end - time.monotonic(), 0.0))
-            try:
-                self.until(lambda: future.done() or started() or self.proc.poll() == 0, f"the answer of ~/{name}", wait)
-            except AssertionError:
-                client.remove_pending_request(future)
-                if time.monotonic() >= end:
-                    raise
-                continue
-            if future.done():
-                assert future.result().success, future.result().message
-            else:
-                client.remove_pending_request(future)
-            return
+        answer = self._repeated(name, request, lambda: started() or self.proc.poll() == 0)
+        assert answer is None or answer.success, answer.message
 
     def finish(self) -> None:
         """Wait for the player to reach the end of the bag and exit with status 0."""

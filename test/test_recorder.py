@@ -27,6 +27,7 @@ from sensor_msgs.msg import JointState
 
 from hybrid_force_control.bag import BagReader, decode
 from hybrid_force_control.mcap_recorder_node import McapRecorder
+from rosutil import wait_until
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, via rosidl_parser
 
@@ -58,16 +59,6 @@ def wrench(k: int) -> WrenchStamped:
     msg.wrench.force.x, msg.wrench.force.y = 5.0 + k, -0.5 * k
     msg.wrench.torque.z = 0.125 * k
     return msg
-
-
-def wait_until(condition: Callable[[], bool], timeout: float, what: str, proc: subprocess.Popen | None = None) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if proc is not None and proc.poll() is not None:
-            pytest.fail(f"recorder exited with {proc.returncode} while waiting for {what}")
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.02)
 
 
 @pytest.fixture
