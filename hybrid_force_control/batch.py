@@ -87,6 +87,7 @@ class BatchRbfln:
         self.pruned = np.zeros(lanes, dtype=np.int64)
         self.used = 0  # slots [0, used) may be active in some lane; the rest are free everywhere
         self._d2, self._phi, self._tmp = (np.empty((cap, lanes)) for _ in range(3))
+        self._sX = np.empty((N_INPUTS, lanes))
         self._scale_centres()
 
     centres = property(lambda self: self._centres.transpose(1, 0, 2), doc="(lanes, max_units, inputs) view")
@@ -137,9 +138,11 @@ class BatchRbfln:
         if u == 0:
             return np.zeros((0, lanes)), np.full(lanes, np.inf)
         d2, phi = self._d2[:u], self._phi[:u]
-        s = [x * k for x, k in zip(X, self.scale)]
-        np.einsum("iul,il->ul", self._m2sc[:, :u], np.stack(s), out=d2)
-        d2 += s[0] * s[0] + s[1] * s[1] + s[2] * s[2] + s[3] * s[3]
+        s = self._sX
+        for i in range(N_INPUTS):
+            np.multiply(X[i], self.scale[i], out=s[i])
+        np.einsum("iul,il->ul", self._m2sc[:, :u], s, out=d2)
+        d2 += np.einsum("il,il->l", s, s)
         d2 += self._cc[:u]
         nearest = np.sqrt(np.maximum(d2.min(axis=0), 0.0))
         exponent = np.multiply(d2, self._neg_inv_w2[:u], out=d2).ravel()
