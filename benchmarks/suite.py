@@ -10,7 +10,8 @@ so each figure comes with the floor or reference measured beside it.
    JointState built and published, and taken, as CDR bytes (messages.py) against as an rclpy
    message object.
 2. batched engine: N runs of the paper RBFLN-HJI scenario with varied plants, over every core; a
-   step of the batches against one numpy call at the batch's width.
+   step of the batches against one numpy call at the batch's width, in time and in instructions
+   (callgrind, one process's batch).
 3. lockstep over DDS, one process per node, with the recorder: steps/s, and the zero-compute
    floor (benchmarks/floor.py, same topology and message types) measured beside it, in
    LOCKSTEP_PAIRS alternating pairs of which the table shows the median; then
@@ -146,12 +147,17 @@ def numpy_op_s(n: int) -> float:
     return statistics.median(t) / 100_000
 
 
+def batch_lanes(n: int) -> tuple[int, int]:
+    """(workers, lanes per worker) of a sweep of n runs over every core."""
+    workers = os.cpu_count() or 1
+    return workers, -(-n // workers)
+
+
 def batched(n: int) -> dict:
     from hybrid_force_control import sweep
 
     base = load_scenario(PAPER)
-    workers = os.cpu_count() or 1
-    lanes = -(-n // workers)
+    workers, lanes = batch_lanes(n)
     op = numpy_op_s(lanes)
     t0 = time.perf_counter()
     results = sweep.run_sweep({"paper_rbfln_hji": base}, sweep.Ranges(), n, 0, lanes, workers=workers)
@@ -517,6 +523,13 @@ def table(r: dict) -> str:
                  f"{b['wall_s'] / 10.0:.2f} of the goal | ≤ 10 s |")
     lines.append(f"| batched step, {b['lanes']} lanes per process (wall ÷ steps) | {b['step_us']:.0f} µs | one numpy multiply on {b['lanes']} floats | "
                  f"{b['step_in_numpy_ops']:.0f} | |")
+    bi = r["batched_instructions"]
+    if bi["available"]:
+        first, last = bi["steps"]
+        lines.append(f"| batched step, {bi['lanes']} lanes, instructions (callgrind, steps {first}-{last}) | {bi['instructions_per_step'] / 1e6:.2f}M | "
+                     f"one numpy multiply on {bi['lanes']} floats: {bi['numpy_op']:.0f} | {bi['step_in_numpy_ops']:.0f} | |")
+    else:
+        lines.append("| batched step, instructions | valgrind not found | | | |")
     g = r["graph"]
     layouts = [(g, f"{len(NODES)} processes")] + [(r["graph_grouped"][group], f"{len(NODES) - len(roles)} processes (`--group {group}`)")
                                                   for group, roles in GROUPS.items()]
@@ -639,6 +652,7 @@ def main(argv: list[str] | None = None) -> int:
             ("instructions", lambda: instructions.measure([PAPER, PD], 2.0 if args.quick else None)),
             ("messages", message_costs),
             ("batched", lambda: batched(200 if args.quick else 1000)),
+            ("batched_instructions", lambda: instructions.measure_batch(PAPER, batch_lanes(200 if args.quick else 1000)[1])),
             ("graph", lambda: graph(tmp, duration, pairs=pairs)),
             ("graph_grouped", lambda: {group: graph(tmp, duration, group, pairs) for group in GROUPS}),
             ("callbacks", lambda: callbacks.measure(PAPER, min(duration, 8.0))),

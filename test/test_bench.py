@@ -86,6 +86,16 @@ def test_instruction_count_is_the_same_every_time_and_grows_with_the_work():
     assert 50 < (first - none) / 50_000 < 5000
 
 
+def test_batched_engine_count_is_the_same_every_time_and_grows_with_the_steps():
+    """callgrind's count of the batched engine, which imports numpy (OpenBLAS's spinning worker
+    threads are held to one): within 0.01 % in two runs (they spread over 0.4-2.2 % with the
+    threads, a few thousand of 750M instructions without), and more by far for more steps."""
+    what = f"batch:2:{instructions.CONFIGS[0]}"
+    first, second, longer = (instructions.instructions(what, steps) for steps in (2, 2, 4))
+    assert abs(first - second) < 1e-4 * first
+    assert longer - first > 100 * max(abs(first - second), 1)
+
+
 def test_a_failing_benchmark_is_recorded_and_the_others_still_run(capsys):
     """make bench: a benchmark that raises leaves its error in the results, and the next one runs."""
     def broken() -> dict:
