@@ -2,16 +2,21 @@
 
 The two inputs are paired by exact stamp; the law is selected by `controller: pd | rbfln_hji`.
 
-Start-up: the node subscribes to its inputs only once its torque publisher has matched a
-subscriber, and every subscriber the graph shows on that topic. Its network learns from each
-step as if its torque had been applied (ForceController.step); a controller restarted mid-run
-that computed before the mixer heard it learned the missing torque as disturbance, and the
-force stayed off f_d for seconds after (README "Known limits").
+Start-up: the node subscribes to its inputs only once its torque publisher has matched every
+subscriber the graph shows on that topic, and one of them is the mixer's: a node that also
+publishes the command (/joint_torque_command). Its network learns from each step as if its
+torque had been applied (ForceController.step); a controller restarted mid-run that computed
+before the mixer heard it learned the missing torque as disturbance, and the force stayed off
+f_d for seconds after (README "Known limits"). Any subscriber was enough before: the restarted
+controller then matched the sim's watchdog subscription at once and went on, and the
+mixer matched it 2.9 s later (in a test run: the recorder 2.7 s later, so by elimination). With no mixer in
+the graph after MIXER_WAIT_S, the node subscribes anyway, and says so.
 """
 from __future__ import annotations
 
 import functools
 import sys
+import time
 from typing import Any
 
 from geometry_msgs.msg import WrenchStamped
@@ -30,6 +35,7 @@ from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_
 from hybrid_force_control.timebase import ns_to_s, setup_realtime
 
 INPUTS = (m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH)
+MIXER_WAIT_S = 10.0  # s from the first match of the torque publisher to subscribing without a mixer
 
 
 class ForceControllerNode(Node):
@@ -45,14 +51,28 @@ class ForceControllerNode(Node):
         self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_TAU_F, out)
         self.state_pub = intraprocess.create_publisher(self, JointState, m.TOPIC_FORCE_STATE, out)
         self.input_qos = m.input_qos(self)
+        self.first_matched: float | None = None  # monotonic s of the first look at which the publisher had matched the graph's subscribers
         setup_realtime(self)
         when_matched(self, self.heard, self.subscribe_inputs)
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
     def heard(self) -> bool:
-        """The torque publisher has matched a subscriber, and every one the graph shows on its topic."""
+        """The torque publisher has matched every subscriber the graph shows on its topic, and one
+        of them is the mixer's (or none has been for MIXER_WAIT_S)."""
+        subscribers = self.get_subscriptions_info_by_topic(m.TOPIC_TAU_F)
         matched = self.pub.get_subscription_count()
-        return matched > 0 and matched >= self.count_subscribers(m.TOPIC_TAU_F)
+        if matched == 0 or matched < len(subscribers):
+            return False
+        mixers = {(i.node_namespace, i.node_name) for i in self.get_publishers_info_by_topic(m.TOPIC_COMMAND)}
+        if any((i.node_namespace, i.node_name) in mixers for i in subscribers):
+            return True
+        now = time.monotonic()
+        self.first_matched = self.first_matched or now
+        if now - self.first_matched < MIXER_WAIT_S:
+            return False
+        self.get_logger().warn(f"no node that publishes {m.TOPIC_COMMAND} subscribes to {m.TOPIC_TAU_F} after {MIXER_WAIT_S:g} s; "
+                               "subscribing to the inputs without it")
+        return True
 
     def subscribe_inputs(self) -> None:
         for i, kind in enumerate((JointState, WrenchStamped)):

@@ -47,6 +47,7 @@ def test_force_controller_pairs_state_and_wrench_by_exact_stamp():
         wr = p.node.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS)
         tau = Inbox(p.node, JointState, m.TOPIC_TAU_F)
         state = Inbox(p.node, JointState, m.TOPIC_FORCE_STATE)
+        p.node.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)  # as the mixer, whom the controller waits for
         wait_matched(p, [js, wr], [tau, state], settle=QUIET)
         f = np.array([4.2, 0.0])
         js.publish(state_msg(0, Q, DQ))
@@ -167,14 +168,20 @@ def test_torque_mixer_advertises_its_command_once_both_torques_are_matched():
         assert p.node.count_publishers(m.TOPIC_COMMAND) == 1
 
 
-def test_force_controller_subscribes_to_its_inputs_once_its_torque_is_heard():
+def test_force_controller_subscribes_to_its_inputs_once_the_mixer_hears_its_torque():
     """No subscription to /joint_states or the wrench while nothing subscribes to the force
-    torque: a restarted controller does not learn from steps whose torque nobody applies."""
+    torque, nor while only a node that is not the mixer does (the sim's watchdog, the recorder):
+    a restarted controller does not learn from steps whose torque nobody applies. The mixer is
+    the subscriber that also publishes the command."""
     with processes(start("force_controller", PAPER)), probe() as p:
         p.spin_until(lambda: p.node.count_publishers(m.TOPIC_TAU_F) == 1, TIMEOUT, "the force controller to start")
         p.spin_for(QUIET)
         assert p.node.count_subscribers(m.TOPIC_JOINT_STATES) == 0 and p.node.count_subscribers(m.TOPIC_WRENCH) == 0
-        Inbox(p.node, JointState, m.TOPIC_TAU_F)  # as the mixer
+        tau = Inbox(p.node, JointState, m.TOPIC_TAU_F)  # as the sim's watchdog
+        p.spin_until(lambda: tau.sub.get_publisher_count() == 1, TIMEOUT, "the probe to match the force torque")
+        p.spin_for(QUIET)
+        assert p.node.count_subscribers(m.TOPIC_JOINT_STATES) == 0 and p.node.count_subscribers(m.TOPIC_WRENCH) == 0
+        p.node.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)  # now the probe's node is the mixer
         p.spin_until(lambda: p.node.count_subscribers(m.TOPIC_JOINT_STATES) == 1 and p.node.count_subscribers(m.TOPIC_WRENCH) == 1,
                      TIMEOUT, "the force controller to subscribe to its inputs")
 

@@ -229,6 +229,7 @@ def test_accepted_gain_takes_effect_at_the_next_step():
         wr = p.node.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS)
         torques: list[JointState] = []
         sub = p.node.create_subscription(JointState, m.TOPIC_TAU_F, torques.append, m.QOS)
+        p.node.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)  # as the mixer, whom the controller waits for
         p.spin_until(lambda: js.get_subscription_count() > 0 and wr.get_subscription_count() > 0 and sub.get_publisher_count() > 0, TIMEOUT, "the node to connect")
         js.publish(m.joint_state(0, NAMES, q, dq, np.zeros(2)))
         wr.publish(m.wrench(0, f))

@@ -237,6 +237,7 @@ def test_controllers_answer_a_joint_state_without_effort(node, answer):
         js = p.node.create_publisher(JointState, m.TOPIC_JOINT_STATES, m.QOS)
         wr = p.node.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS)
         tau = Inbox(p.node, JointState, answer)
+        p.node.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)  # as the mixer, whom the force controller waits for
         inputs = [js] if node == "position_controller" else [js, wr]  # the force loop needs the wrench too
         wait_matched(p, inputs, [tau])
 
@@ -303,6 +304,7 @@ def test_force_controller_rejects_each_bad_input_and_counts_it():
         wr = p.node.create_publisher(WrenchStamped, m.TOPIC_WRENCH, m.QOS)
         tau = Inbox(p.node, JointState, m.TOPIC_TAU_F)
         state = Inbox(p.node, JointState, m.TOPIC_FORCE_STATE)
+        p.node.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)  # as the mixer, whom the controller waits for
         diag = DiagnosticsInbox(p.node)
         wait_matched(p, [js, wr], [tau, state, diag])
 
