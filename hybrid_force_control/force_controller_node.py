@@ -7,10 +7,11 @@ subscriber the graph shows on that topic, and one of them is the mixer's: a node
 publishes the command (/joint_torque_command). Its network learns from each step as if its
 torque had been applied (ForceController.step); a controller restarted mid-run that computed
 before the mixer heard it learned the missing torque as disturbance, and the force stayed off
-f_d for seconds after (README "Known limits"). Any subscriber was enough before: the restarted
-controller then matched the sim's watchdog subscription at once and went on, and the
-mixer matched it 2.9 s later (in a test run: the recorder 2.7 s later, so by elimination). With no mixer in
-the graph after MIXER_WAIT_S, the node subscribes anyway, and says so.
+f_d for seconds after (README "Known limits"). Any subscriber was enough before: in a test run
+the restarted controller matched the sim's watchdog subscription at once and went on, and the
+mixer paired it 2.9 s later (the recorder matched it 2.7 s later, so the one was the sim's).
+With no mixer in the graph MIXER_WAIT_S after the first match, the node subscribes anyway and
+says so.
 """
 from __future__ import annotations
 

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from sensor_msgs.msg import JointState
 from hybrid_force_control import messages as m
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.force import ForceController
+from hybrid_force_control.force_controller_node import MIXER_WAIT_S
 from hybrid_force_control.position import PositionController
 from hybrid_force_control.timebase import ns_to_s
 from rosutil import CONFIG, Inbox, probe, processes, start, wait_matched
@@ -184,6 +186,21 @@ def test_force_controller_subscribes_to_its_inputs_once_the_mixer_hears_its_torq
         p.node.create_publisher(JointState, m.TOPIC_COMMAND, m.QOS)  # now the probe's node is the mixer
         p.spin_until(lambda: p.node.count_subscribers(m.TOPIC_JOINT_STATES) == 1 and p.node.count_subscribers(m.TOPIC_WRENCH) == 1,
                      TIMEOUT, "the force controller to subscribe to its inputs")
+
+
+def test_force_controller_without_a_mixer_subscribes_after_the_wait_and_says_so(tmp_path):
+    """A graph with no node that publishes the command (a mixer of the user's own, say) does not
+    leave the controller waiting for ever: MIXER_WAIT_S after its torque is matched, it
+    subscribes to its inputs, with a warning in its log."""
+    log = tmp_path / "force_controller.log"
+    with processes(start("force_controller", PAPER, log=log)), probe() as p:
+        tau = Inbox(p.node, JointState, m.TOPIC_TAU_F)
+        p.spin_until(lambda: tau.sub.get_publisher_count() == 1, TIMEOUT, "the probe to match the force torque")
+        matched_at = time.monotonic()
+        p.spin_until(lambda: p.node.count_subscribers(m.TOPIC_JOINT_STATES) == 1 and p.node.count_subscribers(m.TOPIC_WRENCH) == 1,
+                     MIXER_WAIT_S + TIMEOUT, "the force controller to subscribe to its inputs without a mixer")
+        assert time.monotonic() - matched_at > MIXER_WAIT_S / 2  # the node's side of the match may come before the probe's, by seconds at worst
+    assert f"no node that publishes {m.TOPIC_COMMAND} subscribes to {m.TOPIC_TAU_F} after {MIXER_WAIT_S:g} s" in log.read_text()
 
 
 def stand_in_for_the_graph(p):
