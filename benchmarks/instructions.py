@@ -87,19 +87,24 @@ def instructions(what: str, size: float) -> int:
     return int(counts[-1].replace(",", ""))
 
 
+def between(what: str, small: float, large: float) -> int:
+    """Instructions of `what` at size large less at size small: start-up and imports cancel."""
+    return instructions(what, large) - instructions(what, small)
+
+
 def measure(configs: list[Path], duration: float | None = None) -> dict:
     """Instructions of one float op and of one step of each scenario; {"available": False} without valgrind."""
     if shutil.which("valgrind") is None:
         return {"available": False}
     from hybrid_force_control.config import load_scenario
 
-    float_op = (instructions("float", FLOAT_OPS) - instructions("float", 0)) / FLOAT_OPS
+    float_op = between("float", 0, FLOAT_OPS) / FLOAT_OPS
     scenarios = {}
     for path in configs:
         sim = load_scenario(path).sim
         seconds = sim.duration if duration is None else duration
         steps = int(round(seconds / sim.dt))
-        per_step = (instructions(str(path), seconds) - instructions(str(path), sim.dt)) / (steps - 1)
+        per_step = between(str(path), sim.dt, seconds) / (steps - 1)
         scenarios[path.name] = {"duration_s": seconds, "steps": steps, "instructions_per_step": per_step, "step_in_float_ops": per_step / float_op}
     return {"available": True, "float_op": float_op, "scenarios": scenarios}
 
@@ -110,10 +115,9 @@ def measure_batch(config: Path, lanes: int, steps: tuple[int, int] = BATCH_STEPS
     without valgrind."""
     if shutil.which("valgrind") is None:
         return {"available": False}
-    numpy_op = (instructions(f"numpy:{lanes}", NUMPY_OPS) - instructions(f"numpy:{lanes}", 0)) / NUMPY_OPS
+    numpy_op = between(f"numpy:{lanes}", 0, NUMPY_OPS) / NUMPY_OPS
     first, last = steps
-    what = f"batch:{lanes}:{config}"
-    per_step = (instructions(what, last) - instructions(what, first)) / (last - first)
+    per_step = between(f"batch:{lanes}:{config}", first, last) / (last - first)
     return {"available": True, "scenario": Path(config).name, "lanes": lanes, "steps": [first, last], "instructions_per_step": per_step,
             "numpy_op": numpy_op, "step_in_numpy_ops": per_step / numpy_op}
 
