@@ -34,6 +34,19 @@ Learning laws for the network (3.6):
             (3.12)-(3.16) with eps_f as the disturbance, is the paper's, so the L2 gain from
             eps_f to z = 2 c x1 stays below gamma up to the bounded sigma-modification residual.
 
+The network's error (the paper does not say which; README "Network"): omega_r over the last
+period from the normal row of (2.4), with the tool acceleration by backward difference,
+minus the network's last prediction. The force in that row is the normal force of the joint
+torque the plant applied over the period, (J^-T tau)_x at the last call's q, tau being the
+effort of the joint state. The position loop's torque J^T S_p F has no normal part, so with
+the loop's own torque applied this is its last U; a torque that never reached the plant (the
+first ones of a controller restarted mid-run, which the mixer had declared silent; a command
+that came late in real time; the watchdog's safe torque; the part of a command clipped at
+the torque limit) is not learnt as disturbance. With the last U in its place, a restarted
+controller whose first 3-10 torques went unheard grew to its 40 units and held the force up to
+2.7 N off f_d 2 s later (offline, 26 of 216 kills; test_engine). A joint state without effort
+leaves the last U in its place.
+
 Force PD baseline (paper, Section 4: P = 57, D = 1.3) with the same feedforward of f_d:
     U = f_d - P e_f - D de_f
 
@@ -119,6 +132,7 @@ class ForceController:
         self.dr_prev = (0.0, 0.0)  # m/s, tool velocity at the last call
         self.U_prev = 0.0  # N, normal force commanded at the last call
         self.nn_prev = 0.0  # N, network output at the last call
+        self.n_row_prev = None  # n^T J^-T at the last call's q: the normal force of a joint torque
         self.f_filtered = None  # N, the (filtered) normal force of the last call
 
     def reconfigure(self, config: ForceConfig, arm: ArmParams, ran: RanParams) -> None:
@@ -135,9 +149,11 @@ class ForceController:
         self.gain_w = config.gain_w if adaptive else 0.0
         self.gain_v = config.gain_v if adaptive else 0.0
 
-    def step(self, t: float, q: tuple, dq: tuple, f: tuple) -> tuple[tuple, ForceState]:
+    def step(self, t: float, q: tuple, dq: tuple, f: tuple, tau: tuple | None = None) -> tuple[tuple, ForceState]:
         """tau_f = (tau1, tau2), N m, and the loop's signals, for time t (s), q = (q1, q2), rad,
-        dq, rad/s, and the measured wrench on the wall f = (f_x, f_y), N."""
+        dq, rad/s, the measured wrench on the wall f = (f_x, f_y), N, and the joint torque the
+        plant applied over the last period, tau, N m (the effort of /joint_states; None where
+        the state carries none, and the network's error then takes this loop's last U as applied)."""
         c, ops, net = self.config, self.ops, self.net
         k_e = c.wall_stiffness
         dt = 0.0 if self.t_prev is None else max(t - self.t_prev, 0.0)
@@ -170,10 +186,12 @@ class ForceController:
             learning = in_contact & (ops.abs(e_f) <= c.learning_max_error)  # no wind-up on an impact
             net.learn(phi, X, x2 / k_e, self.gain_w, self.gain_v, c.eta_w, c.lambda_v, dt, learning)  # (3.6)
             if dt > 0.0:
-                # The network's error: omega_r over the last period from the normal row of (2.4),
-                # with the tool acceleration by backward difference, minus what it predicted.
-                omega_r = mr0 * (dx - self.dr_prev[0]) / dt + mr1 * (dy - self.dr_prev[1]) / dt + cr0 * dx + cr1 * dy + g_r + f_n - self.U_prev
+                # The network's error (module docstring), with the normal force that was applied.
+                applied = self.U_prev if tau is None else self.n_row_prev[0] * tau[0] + self.n_row_prev[1] * tau[1]
+                omega_r = mr0 * (dx - self.dr_prev[0]) / dt + mr1 * (dy - self.dr_prev[1]) / dt + cr0 * dx + cr1 * dy + g_r + f_n - applied
                 net.grow(X, nearest, omega_r - self.nn_prev, t, learning)
+            det = j00 * j11 - j01 * j10
+            self.n_row_prev = (j11 / det, -j10 / det)
             net.prune(phi, in_contact)
             if guarded:  # in contact at all times otherwise
                 nn = ops.where(in_contact, nn, 0.0)

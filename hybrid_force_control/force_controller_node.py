@@ -4,10 +4,10 @@ The two inputs are paired by exact stamp; the law is selected by `controller: pd
 
 Start-up: the node subscribes to its inputs only once its torque publisher has matched every
 subscriber the graph shows on that topic, and one of them is the mixer's: a node that also
-publishes the command (/joint_torque_command). Its network learns from each step as if its
-torque had been applied (ForceController.step); a controller restarted mid-run that computed
-before the mixer heard it learned the missing torque as disturbance, and the force stayed off
-f_d for seconds after (README "Known limits"). Any subscriber was enough before: in a test run
+publishes the command (/joint_torque_command), so that its first torques are applied. (Its
+network's error takes the torque the plant applied from the effort of /joint_states, so the
+ones that go unheard even so are not learnt as disturbance: ForceController.step.) Any
+subscriber was enough before: in a test run
 the restarted controller matched the sim's watchdog subscription at once and went on, and the
 mixer paired it 2.9 s later (the recorder matched it 2.7 s later, so the one was the sim's).
 With no mixer in the graph MIXER_WAIT_S after the first match, the node subscribes anyway and
@@ -117,7 +117,7 @@ class ForceControllerNode(Node):
         if self.params.take_pending() is not None:
             self.controller.reconfigure(self.params.get(ForceConfig), self.params.get(ArmParams), self.params.get(RanParams))
         q, dq = m.joint_arrays(state)
-        tau_f, fs = self.controller.step(ns_to_s(t_ns), q, dq, m.force_vector(wrench))
+        tau_f, fs = self.controller.step(ns_to_s(t_ns), q, dq, m.force_vector(wrench), m.effort(state) or None)
         config = self.controller.config
         out = m.torque(t_ns, self.names, tau_f)
         state_msg = m.force_state(t_ns, fs, config.controller, config.learning_law)

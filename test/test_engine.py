@@ -194,3 +194,31 @@ def test_clock_period_must_be_a_whole_multiple_of_dt(period):
 
     with pytest.raises(ConfigError, match="whole multiple of dt"):
         load_scenario(CONFIG / "paper_pd.yaml", {"sim_node": {"clock_period": period}})
+
+
+@pytest.mark.parametrize("kill_at", [1500, 2300, 3000])
+def test_a_restarted_force_controller_whose_first_torques_went_unheard_takes_the_force_back(kill_at):
+    """The graph's kill test offline: the force part is zero for 700 steps, then a fresh controller computes 5
+    steps whose torques the plant never gets (the mixer had declared it silent), then its torques are applied.
+    Its network takes the normal force of the torque the plant applied (the joint state's effort), not its own
+    U, so it does not learn the unheard U as disturbance: the force is back at f_d 2 s later."""
+    from hybrid_force_control.engine import ClosedLoop
+    from hybrid_force_control.force import ForceController
+
+    sc = load_scenario(CONFIG / "paper_rbfln_hji.yaml")
+    loop = ClosedLoop.of(sc)
+    for _ in range(kill_at):
+        loop.step()
+    loop.force = ForceController(sc.force, sc.force_arm, sc.ran)
+    errors, reach = [], []
+    for k in range(-700, 2200):
+        m = loop.sim.measure()
+        t = m.t_ns / 1e9
+        tau_p = loop.position.step(t, m.q, m.dq)
+        tau_f = loop.force.step(t, m.q, m.dq, m.f, m.tau)[0] if k >= 0 else (0.0, 0.0)
+        loop.sim.advance(loop.mixer.step(t, tau_p, tau_f if k >= 5 else (0.0, 0.0)))
+        errors.append(abs(m.f[0] - sc.force.f_d))
+        reach.append(np.hypot(*m.r))
+    assert max(errors[:700]) > 1.0  # the fault moved the force: the test shows something
+    assert max(errors[-200:]) < FORCE_TOLERANCE and loop.force.net.n_units < sc.ran.max_units
+    assert max(reach) < 1.77  # README: clear of the stretched arm

@@ -265,7 +265,8 @@ def test_no_network_growth_or_learning_on_an_impact():
 
 def test_network_error_is_omega_r_from_the_normal_row_of_2_4():
     """The error RAN grows on is omega_r - y_prev, with omega_r = n^T (M_r ddr + C_r dr + G_r) + f_n - U_prev over
-    the last period (ddr by backward difference): a new unit's weight is that error, its centre X = [q, dq]."""
+    the last period (ddr by backward difference) for a joint state without effort: a new unit's weight is that
+    error, its centre X = [q, dq]."""
     arm = NOMINAL_ARMS["vertical"]  # G_r enters too
     cfg = FORCE_CONFIGS["paper"]
     ctrl = ForceController(cfg, arm, RanParams())
@@ -284,6 +285,33 @@ def test_network_error_is_omega_r_from_the_normal_row_of_2_4():
     assert ctrl.net.n_units == 1
     assert ctrl.net.W[0] == pytest.approx(omega_r, rel=1e-9)
     assert ctrl.net.centres[0] == (*q1, *dq1)
+
+
+@pytest.mark.parametrize("applied", ["its own", "none", "its own and a tangential force", "another"])
+def test_network_error_takes_the_normal_force_of_the_applied_torque(applied):
+    """Given the torque the plant applied over the last period (the joint state's effort), omega_r takes its
+    normal force, (J^-T tau)_x at the last call's q, in place of the last U. The loop's own torque J^T [U, 0],
+    with or without the position loop's tangential one J^T [0, F_y], gives U back; a torque that never reached
+    the plant (a restarted controller's first ones) is not learnt as disturbance."""
+    arm, cfg = NOMINAL_ARMS["vertical"], FORCE_CONFIGS["paper"]
+    ctrl = ForceController(cfg, arm, RanParams())
+    dt = 1e-3
+    q0, dq0, f0 = (0.35, -0.9), (0.4, -0.7), (5.2, 0.0)
+    q1, dq1, f1 = (0.3504, -0.9007), (0.45, -0.62), (5.3, 0.1)
+    tau_f, s0 = ctrl.step(0.0, q0, dq0, f0)
+    J0 = jacobian(arm, np.array(q0))
+    tau = {"its own": np.array(tau_f), "none": np.zeros(2), "its own and a tangential force": tau_f + J0.T @ [0.0, 40.0],
+           "another": np.array([30.0, -12.0])}[applied]
+    ctrl.step(dt, q1, dq1, f1, tuple(tau.tolist()))
+    f_n = np.linalg.solve(J0.T, tau)[0]
+    if applied.startswith("its own"):
+        assert f_n == pytest.approx(s0.U, rel=1e-12)
+    dr0 = jacobian(arm, np.array(q0)) @ np.array(dq0)
+    dr1 = jacobian(arm, np.array(q1)) @ np.array(dq1)
+    M_r, C_r, G_r = cartesian_dynamics(arm, np.array(q1), np.array(dq1))
+    omega_r = M_r[0] @ ((dr1 - dr0) / dt) + C_r[0] @ dr1 + G_r[0] + f1[0] - f_n
+    assert ctrl.net.n_units == 1
+    assert ctrl.net.W[0] == pytest.approx(omega_r, rel=1e-9)
 
 
 def test_network_is_frozen_while_out_of_contact():

@@ -57,7 +57,7 @@ def test_force_controller_pairs_state_and_wrench_by_exact_stamp():
         assert tau.msgs == [], "answered a joint state without its wrench"
         wr.publish(m.wrench(0, f))
         p.spin_until(lambda: len(tau.msgs) == 1, TIMEOUT, "the torque for stamp 0")
-        expected, fs = ref.step(0.0, tuple(Q), tuple(DQ), tuple(f))
+        expected, fs = ref.step(0.0, tuple(Q), tuple(DQ), tuple(f), (0.0, 0.0))  # state_msg's effort
         assert tau.stamps() == [0]
         assert list(m.effort(tau.msgs[0])) == list(expected)
         assert tau.msgs[0].name == list(NAMES)
@@ -71,7 +71,7 @@ def test_force_controller_pairs_state_and_wrench_by_exact_stamp():
         assert tau.stamps() == [0]
         js.publish(state_msg(2, Q, DQ))
         p.spin_until(lambda: len(tau.msgs) == 2, TIMEOUT, "the torque for stamp 2")
-        expected, _ = ref.step(ns_to_s(2 * DT_NS), tuple(Q), tuple(DQ), tuple(f))
+        expected, _ = ref.step(ns_to_s(2 * DT_NS), tuple(Q), tuple(DQ), tuple(f), (0.0, 0.0))
         assert tau.stamps() == [0, 2 * DT_NS]
         assert list(m.effort(tau.msgs[1])) == list(expected)
         # A wrench older than the last paired stamp is out of order: refused, no answer.
