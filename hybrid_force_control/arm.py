@@ -92,8 +92,9 @@ def gravity_terms(p: ArmParams, c1, c12) -> tuple:
 def normal_rows(p: ArmParams, q1, q2, dq1, dq2, ops: Ops = SCALAR) -> tuple:
     """The normal (x) rows of (2.5) and the Jacobian, without forming a matrix.
 
-    Returns (mr0, mr1, cr0, cr1, g_r, J) with [mr0, mr1] = n^T M_r, [cr0, cr1] = n^T C_r,
-    g_r = n^T G_r for n = [1, 0], and J = (j00, j01, j10, j11). With u = J^-1 n, a = M u:
+    Returns (mr0, mr1, cr0, cr1, g_r, J, u) with [mr0, mr1] = n^T M_r, [cr0, cr1] = n^T C_r,
+    g_r = n^T G_r for n = [1, 0], J = (j00, j01, j10, j11) and u = J^-1 n = (u0, u1), so that
+    u . tau = n^T J^-T tau is the normal force of a joint torque tau. With a = M u:
     n^T M_r = a^T J^-1, n^T C_r = (u^T C - n^T M_r dJ) J^-1, g_r = u . g.
     """
     s1, c1, s12, c12, s2, c2 = trig(q1, q2, ops)
@@ -120,7 +121,7 @@ def normal_rows(p: ArmParams, q1, q2, dq1, dq2, ops: Ops = SCALAR) -> tuple:
         g_r = i00 * g1 + i10 * g2
     else:  # the paper's horizontal plane; 0 shaped like the other outputs
         g_r = 0.0 * c1
-    return mr0, mr1, r0 * i00 + r1 * i10, r0 * i01 + r1 * i11, g_r, (j00, j01, j10, j11)
+    return mr0, mr1, r0 * i00 + r1 * i10, r0 * i01 + r1 * i11, g_r, (j00, j01, j10, j11), (i00, i10)
 
 
 def _cos_q2(p: ArmParams, x, y):

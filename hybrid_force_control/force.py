@@ -35,17 +35,17 @@ Learning laws for the network (3.6):
             eps_f to z = 2 c x1 stays below gamma up to the bounded sigma-modification residual.
 
 The network's error (the paper does not say which; README "Network"): omega_r over the last
-period from the normal row of (2.4), with the tool acceleration by backward difference,
-minus the network's last prediction. The force in that row is the normal force of the joint
-torque the plant applied over the period, (J^-T tau)_x at the last call's q, tau being the
-effort of the joint state. The position loop's torque J^T S_p F has no normal part, so with
-the loop's own torque applied this is its last U; a torque that never reached the plant (the
-first ones of a controller restarted mid-run, which the mixer had declared silent; a command
-that came late in real time; the watchdog's safe torque; the part of a command clipped at
-the torque limit) is not learnt as disturbance. With the last U in its place, a restarted
-controller whose first 3-10 torques went unheard grew to its 40 units and held the force up to
-2.7 N off f_d 2 s later (offline, 26 of 216 kills; test_engine). A joint state without effort
-leaves the last U in its place.
+period from the normal row of (2.4), with the tool acceleration by backward difference, minus
+the network's last prediction. The force in that row is the normal force of the joint torque
+the plant applied over the period, u . tau = (J^-T tau)_x with u = J^-1 n at the last call's
+q, tau being the effort of the joint state. The position loop's torque J^T S_p F has no normal
+part, so with the loop's own torque applied this is its last U; a torque that never reached
+the plant (the first ones of a controller restarted mid-run, which the mixer had declared
+silent; a command that came late in real time; the watchdog's safe torque; the part of a
+command clipped at the torque limit) is not learnt as disturbance. With the last U in its
+place, a restarted controller whose first 3-10 torques went unheard grew to its 40 units and
+held the force up to 2.7 N off f_d 2 s later (offline, 26 of 216 kills; test_engine). A joint
+state without effort leaves the last U in its place.
 
 Force PD baseline (paper, Section 4: P = 57, D = 1.3) with the same feedforward of f_d:
     U = f_d - P e_f - D de_f
@@ -132,7 +132,7 @@ class ForceController:
         self.dr_prev = (0.0, 0.0)  # m/s, tool velocity at the last call
         self.U_prev = 0.0  # N, normal force commanded at the last call
         self.nn_prev = 0.0  # N, network output at the last call
-        self.n_row_prev = None  # n^T J^-T at the last call's q: the normal force of a joint torque
+        self.u_prev = None  # J^-1 n at the last call's q: u . tau is the normal force of a joint torque tau
         self.f_filtered = None  # N, the (filtered) normal force of the last call
 
     def reconfigure(self, config: ForceConfig, arm: ArmParams, ran: RanParams) -> None:
@@ -163,7 +163,7 @@ class ForceController:
         if pd and not guarded:  # the law needs J only, not the normal rows of (2.5)
             _, _, j00, j01, j10, j11 = kinematics(self.arm, q1, q2, ops)
         else:
-            mr0, mr1, cr0, cr1, g_r, (j00, j01, j10, j11) = normal_rows(self.arm, q1, q2, v1, v2, ops)
+            mr0, mr1, cr0, cr1, g_r, (j00, j01, j10, j11), u = normal_rows(self.arm, q1, q2, v1, v2, ops)
         dx, dy = j00 * v1 + j01 * v2, j10 * v1 + j11 * v2
         f_n = f[0]
         if c.wrench_cutoff_hz > 0.0 and self.f_filtered is not None:
@@ -187,11 +187,10 @@ class ForceController:
             net.learn(phi, X, x2 / k_e, self.gain_w, self.gain_v, c.eta_w, c.lambda_v, dt, learning)  # (3.6)
             if dt > 0.0:
                 # The network's error (module docstring), with the normal force that was applied.
-                applied = self.U_prev if tau is None else self.n_row_prev[0] * tau[0] + self.n_row_prev[1] * tau[1]
+                applied = self.U_prev if tau is None else self.u_prev[0] * tau[0] + self.u_prev[1] * tau[1]
                 omega_r = mr0 * (dx - self.dr_prev[0]) / dt + mr1 * (dy - self.dr_prev[1]) / dt + cr0 * dx + cr1 * dy + g_r + f_n - applied
                 net.grow(X, nearest, omega_r - self.nn_prev, t, learning)
-            det = j00 * j11 - j01 * j10
-            self.n_row_prev = (j11 / det, -j10 / det)
+            self.u_prev = u
             net.prune(phi, in_contact)
             if guarded:  # in contact at all times otherwise
                 nn = ops.where(in_contact, nn, 0.0)

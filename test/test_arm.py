@@ -289,18 +289,19 @@ def test_component_forms_equal_matrix_forms(arm, q):
 @pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
 @pytest.mark.parametrize("q, dq", list(zip(Q_REGULAR, DQ)))
 def test_normal_rows_are_the_normal_rows_of_2_5(arm, q, dq):
-    """normal_rows gives n^T M_r, n^T C_r, n^T G_r (n = [1, 0]) of (2.5) evaluated with numpy.linalg.inv, and J."""
+    """normal_rows gives n^T M_r, n^T C_r, n^T G_r (n = [1, 0]) of (2.5) evaluated with numpy.linalg.inv, J and J^-1 n."""
     J = jacobian(arm, q)
     J_inv = np.linalg.inv(J)
     M = inertia(arm, q)
     M_r = J_inv.T @ M @ J_inv
     C_r = J_inv.T @ (coriolis(arm, q, dq) - M @ J_inv @ jacobian_dot(arm, q, dq)) @ J_inv
     G_r = J_inv.T @ gravity_torque(arm, q)
-    mr0, mr1, cr0, cr1, g_r, J_rows = normal_rows(arm, *q.tolist(), *dq.tolist())
+    mr0, mr1, cr0, cr1, g_r, J_rows, u = normal_rows(arm, *q.tolist(), *dq.tolist())
     np.testing.assert_allclose([mr0, mr1], M_r[0], rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose([cr0, cr1], C_r[0], rtol=1e-10, atol=1e-12)
     assert g_r == pytest.approx(G_r[0], rel=1e-10, abs=1e-12)
     np.testing.assert_allclose(np.reshape(J_rows, (2, 2)), J, rtol=0.0, atol=1e-15)
+    np.testing.assert_allclose(u, J_inv[:, 0], rtol=1e-12)
     assert mr0 > 0.0  # n^T M_r n, the normal axis' inertia
 
 
