@@ -7,11 +7,10 @@ subscriber the graph shows on that topic, and one of them is the mixer's: a node
 publishes the command (/joint_torque_command), so that its first torques are applied. (Its
 network's error takes the torque the plant applied from the effort of /joint_states, so the
 ones that go unheard even so are not learnt as disturbance: ForceController.step.) Any
-subscriber was enough before: in a test run
-the restarted controller matched the sim's watchdog subscription at once and went on, and the
-mixer paired it 2.9 s later (the recorder matched it 2.7 s later, so the one was the sim's).
-With no mixer in the graph MIXER_WAIT_S after the first match, the node subscribes anyway and
-says so.
+subscriber was enough before: in a test run the restarted controller matched the sim's
+watchdog subscription at once and went on, and the mixer paired it 2.9 s later (the recorder
+matched it 2.7 s later, so the one was the sim's). With no mixer in the graph MIXER_WAIT_S
+after the first match, the node subscribes anyway and says so.
 """
 from __future__ import annotations
 
