@@ -43,9 +43,10 @@ part, so with the loop's own torque applied this is its last U; a torque that ne
 the plant (the first ones of a controller restarted mid-run, which the mixer had declared
 silent; a command that came late in real time; the watchdog's safe torque; the part of a
 command clipped at the torque limit) is not learnt as disturbance. With the last U in its
-place, a restarted controller whose first 3-10 torques went unheard grew to its 40 units and
-held the force up to 2.7 N off f_d 2 s later (offline, 26 of 216 kills; test_engine). A joint
-state without effort leaves the last U in its place.
+place, a restarted controller whose first 3-10 torques went unheard was more than 0.3 N off f_d
+(up to 2.7 N) or beyond 1.77 m 2 s later in 26 of 162 offline restarts, 17 of them with 39-40
+units (README "Known limits"; test_engine). A joint state without effort leaves the last U in
+its place.
 
 Force PD baseline (paper, Section 4: P = 57, D = 1.3) with the same feedforward of f_d:
     U = f_d - P e_f - D de_f
