@@ -32,7 +32,7 @@ from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
 from hybrid_force_control.pairing import StampPairer
 from hybrid_force_control.rbfln import RanParams
 from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node, when_matched
-from hybrid_force_control.timebase import ns_to_s, setup_realtime
+from hybrid_force_control.timebase import ns_to_s, setup_pacing
 
 INPUTS = (m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH)
 MIXER_WAIT_S = 10.0  # s from the first match of the torque publisher to subscribing without a mixer
@@ -52,7 +52,7 @@ class ForceControllerNode(Node):
         self.state_pub = intraprocess.create_publisher(self, JointState, m.TOPIC_FORCE_STATE, out)
         self.input_qos = m.input_qos(self)
         self.first_matched: float | None = None  # monotonic s of the first look at which the publisher had matched the graph's subscribers
-        setup_realtime(self)
+        setup_pacing(self)
         when_matched(self, self.heard, self.subscribe_inputs)
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 

@@ -21,6 +21,11 @@ the middleware, waiting changes no time in the bag; the topics' queues (queue_de
 batch. storage_preset_profile fastwrite (rosbag2's preset) writes no chunks: nothing is
 compressed mid-recording, for a recorder that shares a real-time loop's thread.
 
+Its process runs under SCHED_FIFO at thread_priority (40), below the loop nodes' 50: under the
+default scheduler, beside a lockstep loop under FIFO and a busy process of the host, the
+recorder fell behind by more than the publishers' history and lost messages (README
+"Performance").
+
     mcap_recorder --ros-args -p bag_path:=bags/run1 [-p "topics:=[/joint_states]"] [-p storage_preset_profile:=fastwrite]
 """
 from __future__ import annotations
@@ -46,6 +51,7 @@ from hybrid_force_control.bag import BagError, BagWriter, message_class, qos_pro
 from hybrid_force_control.config import RecorderConfig
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import NodeParameters, dump_stacks_on_signal, take_waiting
+from hybrid_force_control.timebase import take_priority
 
 BATCH_S = 0.01  # s between a wake-up and the take of everything queued
 DRAIN_QUIET_S = 0.2  # s without a message that ends the drain after a stop signal
@@ -75,6 +81,7 @@ class McapRecorder(Node):
         config: RecorderConfig = NodeParameters(self, "mcap_recorder", kwargs.get("cli_args")).get(RecorderConfig)
         bag_path, topics, period = config.bag_path, config.topics, config.discovery_period
         self.queue_depth = config.queue_depth
+        self.thread_priority = config.thread_priority
         self.discovery_period = period  # s
         if not bag_path:
             raise ConfigError("parameter bag_path is required: --ros-args -p bag_path:=PATH")
@@ -201,6 +208,7 @@ def main(args: list[str] | None = None) -> int:
     logger = rclpy.logging.get_logger("mcap_recorder")
     try:
         node = McapRecorder()
+        take_priority(node, node.thread_priority, "recorder")  # the process's scheduler; in a composed process the loop nodes set it
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stop.is_set():

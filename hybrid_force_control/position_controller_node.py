@@ -13,7 +13,7 @@ from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
 from hybrid_force_control.position import PositionConfig, PositionController
 from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node
-from hybrid_force_control.timebase import ns_to_s, setup_realtime
+from hybrid_force_control.timebase import ns_to_s, setup_pacing
 
 
 class PositionControllerNode(Node):
@@ -28,7 +28,7 @@ class PositionControllerNode(Node):
         self.reset()
         self.pub = intraprocess.create_publisher(self, JointState, m.TOPIC_TAU_P, m.output_qos(self))
         m.subscribe(self, JointState, m.TOPIC_JOINT_STATES, self.on_state, m.input_qos(self))
-        setup_realtime(self)
+        setup_pacing(self)
         self._reset_handle = on_clock_reset(self, self.on_new_run)
 
     def reset(self) -> None:

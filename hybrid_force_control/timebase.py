@@ -26,9 +26,9 @@ class PacingParams:
     mode: str = param("lockstep", "lockstep: the sim steps once the command for the step arrives, and every node takes each input message in order; "
                       "realtime: the sim steps on a wall-clock timer under the latest command, and every node takes the newest message of an input only",
                       choices=("lockstep", "realtime"), read_only=True)
-    thread_priority: int = param(50, "realtime only: SCHED_FIFO priority (1-99) of every thread of the node's process, as ros2_control's "
+    thread_priority: int = param(50, "SCHED_FIFO priority (1-99) of every thread of the node's process, as ros2_control's "
                                  "controller_manager sets its own (also 50 by default); 0 keeps the default scheduler. Needs CAP_SYS_NICE "
-                                 "or an rtprio limit (README 'Real-time mode')", 0, 99, read_only=True)
+                                 "or an rtprio limit (README '`ros2 run` and the nodes')", 0, 99, read_only=True)
 
 
 # Real time runs Fast DDS on UDP only: its shared-memory transport checks a port's listeners
@@ -78,28 +78,34 @@ def set_fifo(priority: int) -> int:
     return count
 
 
-def setup_realtime(node) -> None:
-    """In real time, run node's process under SCHED_FIFO at its thread_priority (PacingParams),
-    and check its Fast DDS transports (REALTIME_ENVIRONMENT); its log says what it got, or why
-    not. Lockstep changes nothing, and priority 0 keeps the scheduler.
+def setup_pacing(node) -> None:
+    """Run node's process under SCHED_FIFO at its thread_priority (PacingParams) in either mode,
+    and in real time check its Fast DDS transports (REALTIME_ENVIRONMENT).
 
-    Under the default scheduler the sim's timer waits for the other processes of the graph on a
-    busy machine: with the 2 cores shared by five processes, 3-5 % of 1 kHz periods came late
-    (README "Real-time mode").
+    Under the default scheduler a woken node waits for whatever else holds a core: in real time
+    the sim's timer came late in 3-5 % of 1 kHz periods with the 2 cores shared by five
+    processes, and in lockstep each hop of a step waited too (README "Real-time mode",
+    "Performance").
     """
-    if not realtime(node):
-        return
-    check_transports(node)
-    pacing = node.params.get(PacingParams)
-    if pacing.thread_priority == 0:
+    rt = realtime(node)
+    if rt:
+        check_transports(node)
+    take_priority(node, node.params.get(PacingParams).thread_priority, "real time" if rt else "lockstep", warn=rt)
+
+
+def take_priority(node, priority: int, label: str, warn: bool = False) -> None:
+    """Every thread of node's process under SCHED_FIFO at priority; 0 keeps the scheduler. The
+    log says what it got, or why not: a warning if warn, else a line of information."""
+    if priority == 0:
         return
     try:
-        threads = set_fifo(pacing.thread_priority)
+        threads = set_fifo(priority)
     except OSError as exc:
-        node.get_logger().warn(f"real time: cannot set SCHED_FIFO priority {pacing.thread_priority} ({exc}); "
-                               "the process keeps the default scheduler (README 'Real-time mode')")
+        (node.get_logger().warn if warn else node.get_logger().info)(
+            f"{label}: cannot set SCHED_FIFO priority {priority} ({exc}); the process keeps the default scheduler "
+            "(README '`ros2 run` and the nodes')")
         return
-    node.get_logger().info(f"real time: SCHED_FIFO priority {pacing.thread_priority} for the {threads} threads of this process")
+    node.get_logger().info(f"{label}: SCHED_FIFO priority {priority} for the {threads} threads of this process")
 
 
 def check_transports(node) -> None:

@@ -29,7 +29,7 @@ from hybrid_force_control.guard import REPEAT, GuardParams, StampGuard
 from hybrid_force_control.mixer import Mixer, MixerConfig
 from hybrid_force_control.pairing import StampPairer
 from hybrid_force_control.ros_params import NodeParameters, on_clock_reset, run_node, when_matched
-from hybrid_force_control.timebase import ns_to_s, setup_realtime
+from hybrid_force_control.timebase import ns_to_s, setup_pacing
 
 INPUTS = (m.TOPIC_TAU_P, m.TOPIC_TAU_F)
 SOURCES = ("position_controller", "force_controller")
@@ -48,7 +48,7 @@ class TorqueMixerNode(Node):
         self.pub = None  # advertised by advertise(), once both inputs have matched a publisher
         self.out_qos = m.output_qos(self)
         qos = m.input_qos(self)
-        setup_realtime(self)
+        setup_pacing(self)
         self.subs = [m.subscribe(self, JointState, INPUTS[i], functools.partial(self.arrived, i), qos) for i in range(2)]
         self.match_timer = when_matched(self, lambda: all(sub.get_publisher_count() > 0 for sub in self.subs), self.advertise)
         self.create_timer(CHECK_PERIOD_S, self.cover_for_silent, clock=Clock(clock_type=ClockType.STEADY_TIME))

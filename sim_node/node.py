@@ -39,7 +39,7 @@ from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import GuardParams
 from hybrid_force_control.ros_params import NodeParameters, run_node, take_waiting
-from hybrid_force_control.timebase import PacingParams, deadline_misses, setup_realtime
+from hybrid_force_control.timebase import PacingParams, deadline_misses, setup_pacing
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
 from sim_node.simulator import PlantDiverged, SimNodeParams, SimParams, Simulator, safe_torque
 
@@ -82,7 +82,7 @@ class SimNode(Node):
             m.TOPIC_EE_POSE: intraprocess.create_publisher(self, PoseStamped, m.TOPIC_EE_POSE, out),
         }
         self.command_sub = m.subscribe(self, JointState, m.TOPIC_COMMAND, self.on_command, m.input_qos(self))
-        setup_realtime(self)
+        setup_pacing(self)
         # The watchdog watches the controllers' torques too, to say who is silent. Their
         # subscriptions belong to a node of their own, /sim_node/watchdog, that no executor spins:
         # the middleware keeps the newest torque of each (depth 1), and silent_node() takes it

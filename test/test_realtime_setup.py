@@ -1,5 +1,5 @@
-"""timebase.setup_realtime: a loop node's process under SCHED_FIFO, and its transports checked,
-in real time and only then; timebase.missed_periods and deadline_misses, how the sim and the
+"""timebase.setup_pacing: a loop node's process under SCHED_FIFO in either pacing mode, and its
+transports checked in real time and only then; timebase.missed_periods and deadline_misses, how the sim and the
 benchmark's sleep loop count their late periods.
 
 Each case runs in a child process, so that this test process keeps its scheduler.
@@ -18,7 +18,7 @@ from hybrid_force_control.timebase import deadline_misses, missed_periods
 CHILD = r"""
 import json, os, resource, sys, threading
 from types import SimpleNamespace
-from hybrid_force_control.timebase import PacingParams, setup_realtime
+from hybrid_force_control.timebase import PacingParams, setup_pacing
 
 mode, priority, drop = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "drop"
 if drop:  # an unprivileged user without an rtprio limit (everything is imported before: it may not read the interpreter's files)
@@ -31,7 +31,7 @@ node = SimpleNamespace(params=SimpleNamespace(get=lambda cls: PacingParams(mode=
 started = threading.Event()
 worker = threading.Thread(target=started.wait, daemon=True)  # a thread that exists before the call, as the middleware's do
 worker.start()
-setup_realtime(node)
+setup_pacing(node)
 threads = [(os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority) for t in os.listdir("/proc/self/task")]
 started.set()
 print(json.dumps({"logged": logged, "threads": threads}))
@@ -51,21 +51,22 @@ def child(mode: str, priority: int, drop: bool = False, transports: str | None =
     return json.loads(r.stdout)
 
 
-def test_realtime_puts_every_thread_under_fifo_or_says_why_not():
-    out = child("realtime", 7)
-    assert len(out["logged"]) == 2 and out["logged"][0] == ["info", UDP]
-    level, text = out["logged"][1]
-    if level == "info":  # the machine allows it (root, CAP_SYS_NICE or an rtprio limit)
-        assert text == f"real time: SCHED_FIFO priority 7 for the {len(out['threads'])} threads of this process"
+@pytest.mark.parametrize("mode, prefix, transports", [("realtime", "real time", [["info", UDP]]), ("lockstep", "lockstep", [])])
+def test_either_mode_puts_every_thread_under_fifo_or_says_why_not(mode, prefix, transports):
+    out = child(mode, 7)
+    assert len(out["logged"]) == len(transports) + 1 and out["logged"][:-1] == transports
+    level, text = out["logged"][-1]
+    if level == "info" and "cannot" not in text:  # the machine allows it (root, CAP_SYS_NICE or an rtprio limit)
+        assert text == f"{prefix}: SCHED_FIFO priority 7 for the {len(out['threads'])} threads of this process"
         assert len(out["threads"]) >= 2 and all(t == [os.SCHED_FIFO, 7] for t in out["threads"])
     else:
-        assert text.startswith("real time: cannot set SCHED_FIFO priority 7 (") and "default scheduler" in text
+        assert text.startswith(f"{prefix}: cannot set SCHED_FIFO priority 7 (") and "default scheduler" in text
         assert all(t[0] == os.SCHED_OTHER for t in out["threads"])
 
 
-@pytest.mark.parametrize("mode, priority, logged", [("lockstep", 50, []), ("realtime", 0, [["info", UDP]])])
-def test_lockstep_or_priority_zero_keeps_the_scheduler(mode, priority, logged):
-    out = child(mode, priority)
+@pytest.mark.parametrize("mode, logged", [("lockstep", []), ("realtime", [["info", UDP]])])
+def test_priority_zero_keeps_the_scheduler(mode, logged):
+    out = child(mode, 0)
     assert out["logged"] == logged and all(t[0] == os.SCHED_OTHER for t in out["threads"])
 
 
@@ -88,10 +89,13 @@ def test_missed_periods_counts_every_deadline_a_stall_skipped(interval_dt, misse
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="dropping to an unprivileged user needs root")
-def test_refused_priority_is_a_warning_and_the_run_goes_on():
-    out = child("realtime", 50, drop=True)
-    assert [level for level, _ in out["logged"]] == ["info", "warn"]
-    assert "Operation not permitted" in out["logged"][1][1]
+@pytest.mark.parametrize("mode, level", [("realtime", "warn"), ("lockstep", "info")])
+def test_refused_priority_is_said_and_the_run_goes_on(mode, level):
+    """A refusal is a warning in real time, where the timer's periods depend on it, and a line of
+    information in lockstep, which only runs slower."""
+    out = child(mode, 50, drop=True)
+    assert [lvl for lvl, _ in out["logged"]] == (["info"] if mode == "realtime" else []) + [level]
+    assert "Operation not permitted" in out["logged"][-1][1]
     assert all(t[0] == os.SCHED_OTHER for t in out["threads"])
 
 

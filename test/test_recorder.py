@@ -5,6 +5,7 @@ recorder is running, stops the recorder with a signal and checks the bag message
 """
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -144,6 +145,44 @@ def test_recorder_process_records_and_finalizes_on_signal(tmp_path: Path, test_n
     assert f"matched a publisher of {JOINTS} (1 now)" in log and f"matched a publisher of {WRENCH} (1 now)" in log, log
     assert "lost" not in log, log
     check_bag(bag)
+
+
+def schedulers(pid: int) -> set[tuple[int, int]]:
+    """(policy, priority) of every thread of process pid."""
+    out = set()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            out.add((os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority))
+        except ProcessLookupError:  # a thread that ended since the listing
+            continue
+    return out
+
+
+@pytest.mark.parametrize("params, logged, expected", [
+    ((), "recorder: SCHED_FIFO priority 40 for the", {(os.SCHED_FIFO, 40)}),
+    (("-p", "thread_priority:=0"), "recording to", {(os.SCHED_OTHER, 0)}),
+], ids=["default", "zero"])
+def test_recorder_process_runs_under_fifo_below_the_loop_or_says_why_not(tmp_path: Path, params: tuple, logged: str, expected: set) -> None:
+    """Every thread of the recorder's process under SCHED_FIFO 40, below the loop nodes' 50, where
+    the machine allows it; thread_priority 0 keeps the default scheduler."""
+    log = tmp_path / "recorder.log"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "hybrid_force_control.mcap_recorder_node", "--ros-args", "-p", f"bag_path:={tmp_path / 'bag'}", *params],
+                                cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        refused = "recorder: cannot set SCHED_FIFO priority 40 ("
+        wait_until(lambda: logged in log.read_text() or refused in log.read_text(), MATCH_TIMEOUT, f"'{logged}' in the recorder's log", proc)
+        got = schedulers(proc.pid)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=EXIT_TIMEOUT) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    if refused in log.read_text():  # a machine without CAP_SYS_NICE or an rtprio limit
+        assert "default scheduler" in log.read_text() and got == {(os.SCHED_OTHER, 0)}
+    else:
+        assert got == expected, log.read_text()
 
 
 def test_recorder_without_bag_path_exits_with_error(tmp_path: Path) -> None:
