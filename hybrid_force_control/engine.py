@@ -84,8 +84,8 @@ class ClosedLoop:
         m = self.sim.measure()
         t = ns_to_s(m.t_ns)
         tau_p = self.position.step(t, m.q, m.dq)
-        tau_f, fs = self.force.step(t, m.q, m.dq, m.f, m.tau)
-        return m, t, tau_p, tau_f, self.mixer.step(t, tau_p, tau_f), fs
+        tau_f = self.force.torque(t, m.q, m.dq, m.f, m.tau)
+        return m, t, tau_p, tau_f, self.mixer.step(t, tau_p, tau_f), self.force.adapt()
 
     def step(self) -> tuple:
         """command(), then integrate the period under its tau."""

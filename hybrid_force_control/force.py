@@ -119,7 +119,8 @@ class ForceState(NamedTuple):
 
 
 class ForceController:
-    """The force loop of the module docstring. Holds the network; step() advances it by dt.
+    """The force loop of the module docstring. Holds the network; step(), that is torque() then
+    adapt(), advances it by dt.
 
     step() runs on floats, or with ops = VECTOR and a batch network (hybrid_force_control.batch)
     on arrays over a batch of runs; the state-dependent branches are `where`s and lane masks.
@@ -135,6 +136,8 @@ class ForceController:
         self.nn_prev = 0.0  # N, network output at the last call
         self.u_prev = None  # J^-1 n at the last call's q: u . tau is the normal force of a joint torque tau
         self.f_filtered = None  # N, the (filtered) normal force of the last call
+        self.pending = None  # what adapt() needs of the last torque() call, for the network
+        self.signals = None  # (e_f, de_f, x2, nn, in_contact, U) of the last torque() call
 
     def reconfigure(self, config: ForceConfig, arm: ArmParams, ran: RanParams) -> None:
         """Take new parameters between two steps; the network keeps what it has learnt."""
@@ -151,10 +154,18 @@ class ForceController:
         self.gain_v = config.gain_v if adaptive else 0.0
 
     def step(self, t: float, q: tuple, dq: tuple, f: tuple, tau: tuple | None = None) -> tuple[tuple, ForceState]:
-        """tau_f = (tau1, tau2), N m, and the loop's signals, for time t (s), q = (q1, q2), rad,
-        dq, rad/s, the measured wrench on the wall f = (f_x, f_y), N, and the joint torque the
-        plant applied over the last period, tau, N m (the effort of /joint_states; None where
-        the state carries none, and the network's error then takes this loop's last U as applied)."""
+        """torque(), then adapt(): tau_f and the loop's signals for one period (arguments as torque())."""
+        return self.torque(t, q, dq, f, tau), self.adapt()
+
+    def torque(self, t: float, q: tuple, dq: tuple, f: tuple, tau: tuple | None = None) -> tuple:
+        """tau_f = (tau1, tau2), N m, for time t (s), q = (q1, q2), rad, dq, rad/s, the measured
+        wrench on the wall f = (f_x, f_y), N, and the joint torque the plant applied over the
+        last period, tau, N m (the effort of /joint_states; None where the state carries none,
+        and the network's error then takes this loop's last U as applied).
+
+        adapt() must follow before the next call: it runs the network's learning, growth and
+        pruning for this period, which do not change this period's torque, so that a node can
+        publish the torque first."""
         c, ops, net = self.config, self.ops, self.net
         k_e = c.wall_stiffness
         dt = 0.0 if self.t_prev is None else max(t - self.t_prev, 0.0)
@@ -177,6 +188,7 @@ class ForceController:
         nn = 0.0 * e_f
         if pd:
             U = c.f_d - c.pd_p * e_f - c.pd_d * de_f
+            self.pending = None
         else:
             X = (q1, q2, v1, v2)
             phi, nearest = net.features(X)
@@ -185,17 +197,32 @@ class ForceController:
             omega = (mr0 / k_e) * c.alpha * de_f + (cr0 / k_e) * c.alpha * e_f
             U = -(k_e - 1.0) * e_f + delta - nn - omega - self.robust_gain * x2 / k_e  # (3.7)
             learning = in_contact & (ops.abs(e_f) <= c.learning_max_error)  # no wind-up on an impact
-            net.learn(phi, X, x2 / k_e, self.gain_w, self.gain_v, c.eta_w, c.lambda_v, dt, learning)  # (3.6)
+            error = None
             if dt > 0.0:
                 # The network's error (module docstring), with the normal force that was applied.
                 applied = self.U_prev if tau is None else self.u_prev[0] * tau[0] + self.u_prev[1] * tau[1]
                 omega_r = mr0 * (dx - self.dr_prev[0]) / dt + mr1 * (dy - self.dr_prev[1]) / dt + cr0 * dx + cr1 * dy + g_r + f_n - applied
-                net.grow(X, nearest, omega_r - self.nn_prev, t, learning)
+                error = omega_r - self.nn_prev
             self.u_prev = u
-            net.prune(phi, in_contact)
+            self.pending = (phi, X, x2 / k_e, dt, learning, nearest, error, t, in_contact)
             if guarded:  # in contact at all times otherwise
                 nn = ops.where(in_contact, nn, 0.0)
         if guarded:
             U = ops.where(in_contact, U, mr0 * c.approach_gain * (c.approach_speed - dx) + g_r)  # bounded-speed approach
         self.dr_prev, self.U_prev, self.nn_prev = (dx, dy), U, nn
-        return (j00 * U, j01 * U), ForceState(e_f, de_f, x2, nn, net.n_units, in_contact, U)
+        self.signals = (e_f, de_f, x2, nn, in_contact, U)
+        return j00 * U, j01 * U
+
+    def adapt(self) -> ForceState:
+        """The network's learning (3.6), growth and pruning for the period of the last torque(),
+        and the loop's signals of that period (n_units after them)."""
+        if self.pending is not None:
+            phi, X, s, dt, learning, nearest, error, t, in_contact = self.pending
+            net, c = self.net, self.config
+            net.learn(phi, X, s, self.gain_w, self.gain_v, c.eta_w, c.lambda_v, dt, learning)  # (3.6)
+            if error is not None:
+                net.grow(X, nearest, error, t, learning)
+            net.prune(phi, in_contact)
+            self.pending = None
+        e_f, de_f, x2, nn, in_contact, U = self.signals
+        return ForceState(e_f, de_f, x2, nn, self.net.n_units, in_contact, U)

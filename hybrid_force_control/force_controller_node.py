@@ -1,12 +1,14 @@
 """force_controller node: /joint_states + /ft_sensor/wrench -> /force_controller/torque and /state.
 
 The two inputs are paired by exact stamp; the law is selected by `controller: pd | rbfln_hji`.
+The torque is published first; the network's learning, growth and pruning, which do not change
+it (ForceController.adapt), and the state message come after, off the path the mixer waits on.
 
 Start-up: the node subscribes to its inputs only once its torque publisher has matched every
 subscriber the graph shows on that topic, and one of them is the mixer's: a node that also
 publishes the command (/joint_torque_command), so that its first torques are applied. (Its
 network's error takes the torque the plant applied from the effort of /joint_states, so the
-ones that go unheard even so are not learnt as disturbance: ForceController.step.) Any
+ones that go unheard even so are not learnt as disturbance: ForceController.torque.) Any
 subscriber was enough before: in a test run the restarted controller matched the sim's
 watchdog subscription at once and went on, and the mixer paired it 2.9 s later (the recorder
 matched it 2.7 s later, so the one was the sim's). With no mixer in the graph MIXER_WAIT_S
@@ -116,12 +118,12 @@ class ForceControllerNode(Node):
         if self.params.take_pending() is not None:
             self.controller.reconfigure(self.params.get(ForceConfig), self.params.get(ArmParams), self.params.get(RanParams))
         q, dq = m.joint_arrays(state)
-        tau_f, fs = self.controller.step(ns_to_s(t_ns), q, dq, m.force_vector(wrench), m.effort(state) or None)
-        config = self.controller.config
-        out = m.torque(t_ns, self.names, tau_f)
-        state_msg = m.force_state(t_ns, fs, config.controller, config.learning_law)
-        self.last = (t_ns, out, state_msg)
+        out = m.torque(t_ns, self.names, self.controller.torque(ns_to_s(t_ns), q, dq, m.force_vector(wrench), m.effort(state) or None))
         self.pub.publish(out)
+        # The network's update and the state message after the torque, which they do not change: the mixer waits for the torque only.
+        config = self.controller.config
+        state_msg = m.force_state(t_ns, self.controller.adapt(), config.controller, config.learning_law)
+        self.last = (t_ns, out, state_msg)
         self.state_pub.publish(state_msg)
 
 

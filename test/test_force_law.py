@@ -333,3 +333,28 @@ def test_network_is_frozen_while_out_of_contact():
         assert not state.in_contact and state.nn_output == 0.0
     assert len(SEQ_Q) - 20 >= 3 * window
     assert (list(net.centres), list(net.W), list(net.V), list(net.idle_steps), net.added, net.pruned) == learnt
+
+
+@pytest.mark.parametrize("learning_law", ["paper", "adaptive"])
+def test_torque_leaves_the_network_to_adapt(learning_law):
+    """torque() computes the period's torque without touching the network; adapt() then learns, grows
+    and prunes, so that the node can publish the torque first. The two in turn give step()'s torques,
+    signals and network, bit for bit, over a sequence in which the network grows and learns."""
+    cfg = ForceConfig(learning_law=learning_law)
+    split, whole = (ForceController(cfg, ArmParams(), RanParams(prune_window=5)) for _ in range(2))
+
+    def network(c: ForceController) -> tuple:
+        n = c.net
+        return list(n.centres), list(n.widths), list(n.W), list(n.V), list(n.idle_steps), n.added, n.pruned
+
+    grew = False
+    for k, (q, dq) in enumerate(zip(SEQ_Q, SEQ_DQ)):
+        args = (k * SEQ_DT, tuple(q.tolist()), tuple(dq.tolist()), (6.0 + 0.1 * k, 0.0))
+        before = network(split)
+        tau_f = split.torque(*args)
+        assert network(split) == before
+        state = split.adapt()
+        grew |= network(split)[5] > before[5]
+        assert (tau_f, state) == whole.step(*args)
+        assert network(split) == network(whole)
+    assert grew and split.net.pruned > 0
