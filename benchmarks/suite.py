@@ -91,7 +91,9 @@ def float_op_s() -> float:
     return statistics.median(t) / 1_000_000
 
 
-PARTS = {"force": "force", "sim.advance": "plant RK4", "position": "position", "sim.measure": "sensors", "mixer": "mixer"}
+# Each part of the offline step by its label in the table, and the methods of engine.ClosedLoop's parts that make it.
+PARTS = {"force": ("force.torque", "force.adapt"), "plant RK4": ("sim.advance",), "position": ("position.step",), "sensors": ("sim.measure",),
+         "mixer": ("mixer.step",)}
 
 
 def step_parts(scenario) -> dict[str, float]:
@@ -112,10 +114,10 @@ def step_parts(scenario) -> dict[str, float]:
             return out
         return wrapper
 
-    for name in PARTS:
-        owner, _, method = name.partition(".")  # "sim.advance", or "force" for force.step
-        obj, method = getattr(loop, owner), method or "step"
-        setattr(obj, method, timed(name, getattr(obj, method)))
+    for name, methods in PARTS.items():
+        for owner, method in (path.split(".") for path in methods):
+            obj = getattr(loop, owner)
+            setattr(obj, method, timed(name, getattr(obj, method)))
     for _ in range(scenario.sim.steps):
         loop.step()
     return {name: 1e6 * v / scenario.sim.steps for name, v in spent.items()}
@@ -516,7 +518,7 @@ def table(r: dict) -> str:
         else:
             lines.append(f"| offline step, {row['scenario']}, instructions | valgrind not found | | | |")
         parts = row["parts_us"]
-        lines.append(f"| offline step by part, {row['scenario']} | " + largest_first({PARTS[n]: v for n, v in parts.items()}, ".1f")
+        lines.append(f"| offline step by part, {row['scenario']} | " + largest_first(parts, ".1f")
                      + f" µs | the step, {row['step_us']:.1f} µs | {sum(parts.values()) / row['step_us']:.2f} | |")
     b = r["batched"]
     lines.append(f"| batched engine, {b['runs']} runs × {b['duration_s']:g} s, {b['workers']} processes | {b['wall_s']:.1f} s | 10 s | "

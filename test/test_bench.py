@@ -79,6 +79,17 @@ def test_latency_loop_without_lateness_is_the_offline_engine():
     assert [late(k, (float(k), 0.0), None) for k in range(3)] == [(0.0, 0.0), (0.0, 0.0), (1.0, 0.0)]
 
 
+@pytest.mark.parametrize("config", ["paper_rbfln_hji.yaml", "paper_pd.yaml"])
+def test_step_by_part_times_every_part(config):
+    """Every part of the offline step takes time: a part whose methods the engine no longer calls
+    reads 0 (the force loop did, once its step became torque() and adapt())."""
+    from hybrid_force_control.config import load_scenario
+
+    scenario = load_scenario(suite.ROOT / "config" / config, {"sim_node": {"duration": 0.05}})
+    parts = suite.step_parts(scenario)
+    assert set(parts) == set(suite.PARTS) and all(v > 0.0 for v in parts.values()), parts
+
+
 def test_instruction_count_is_the_same_every_time_and_grows_with_the_work():
     """callgrind's count of a loop of float ops: equal in two runs, more for more ops, a few hundred an op."""
     none, first, second = (instructions.instructions("float", n) for n in (0, 50_000, 50_000))
