@@ -12,6 +12,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -219,13 +220,29 @@ def test_a_process_that_does_not_stop_is_killed_after_writing_where_it_hung(tmp_
     assert "most recent call first" in text and "in waiting_forever" in text, text
 
 
+STACKS_RESEND_S = 1.0  # s between two stacks signals while the node's stacks do not show it spinning
+
+
 def test_a_node_writes_its_threads_stacks_on_the_stacks_signal_and_runs_on(tmp_path):
-    """The stacks signal makes a running node write where its threads are to its log; it keeps running and stops on SIGINT with status 0."""
+    """The stacks signal makes a running node write where its threads are to its log; it keeps running and stops on SIGINT with status 0.
+
+    The node's name is in the graph before its constructor has returned: a signal that comes then
+    shows the constructor (in a CI run, its log line of the scheduler it took), so the test signals
+    again, every STACKS_RESEND_S, until the stacks show the main thread in ros_params.spin_until."""
     log = tmp_path / "torque_mixer.log"
     with probe() as p, processes(start("torque_mixer", CONFIG / "paper_pd.yaml", log=log)) as procs:
         p.spin_until(lambda: "torque_mixer" in p.node.get_node_names(), 30.0, "the torque_mixer node")
-        procs[0].send_signal(STACKS_SIGNAL)
-        wait_until(lambda: "in spin_until" in log.read_text(), 30.0, "the node's stacks", procs[0])  # its main thread, in ros_params.spin_until
+        sent = [float("-inf")]
+
+        def spinning_stacks() -> bool:
+            if "in spin_until" in log.read_text():
+                return True
+            if time.monotonic() - sent[0] >= STACKS_RESEND_S:
+                procs[0].send_signal(STACKS_SIGNAL)
+                sent[0] = time.monotonic()
+            return False
+
+        wait_until(spinning_stacks, 30.0, "the node's stacks", procs[0])
         assert procs[0].poll() is None
         assert stop_processes(procs) == [0]
 
