@@ -18,8 +18,8 @@ stack's composed nodes do (hybrid_force_control.intraprocess; a subscriber in an
 would still get them through the middleware).
 The nodes spin the executor the stack's nodes use (events: the EventsExecutor, always with a
 finite timeout), the recorder a SingleThreadedExecutor that takes its messages in batches, like
-the stack's recorder; each process under the scheduler of the stack's (SCHED_FIFO at the loop
-nodes' and the recorder's default thread_priority, where the machine allows it). --with-sim
+the stack's recorder; every process under the scheduler of the stack's in lockstep (SCHED_FIFO at
+the default thread_priority, where the machine allows it). --with-sim
 mixer runs the mixer in the sim's process, the floor of `hfc run --group sim_node,torque_mixer`.
 --bag PATH records the floor with the stack's own mcap_recorder in place of the recorder that
 drops, for the publish times of its messages (benchmarks/suite.py, the step by segment).
@@ -171,7 +171,6 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool, composed: 
 
     from hybrid_force_control import intraprocess
     from hybrid_force_control import messages as m
-    from hybrid_force_control.config import RecorderConfig
     from hybrid_force_control.timebase import PacingParams, set_fifo
 
     # The processes without the sim run until run() stops them with SIGTERM. As the stack's nodes
@@ -189,8 +188,8 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool, composed: 
         hub = intraprocess.install(context, m.INTRAPROCESS_TOPICS) if composed else None
         for r in roles:
             nodes[r] = build(r, context, steps, done)
-        # The scheduler of the stack's processes: the loop nodes' (timebase.setup_pacing), the recorder's below it.
-        priority = RecorderConfig().thread_priority if roles == ["recorder"] else PacingParams().thread_priority
+        # The scheduler of the stack's processes in lockstep: the loop nodes' (timebase.setup_pacing), the recorder's the same.
+        priority = PacingParams().thread_priority
         try:
             set_fifo(priority)
         except OSError as exc:

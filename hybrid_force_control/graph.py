@@ -110,6 +110,18 @@ def run_overrides(overrides: dict[str, list[str]], mode: str, extra_subscribers:
     return out
 
 
+RECORDER_REALTIME_PRIORITY = 40  # the recorder's SCHED_FIFO priority in real time: below the loop nodes' 50
+
+
+def recorder_overrides(mode: str) -> list[str]:
+    """The recorder's overrides for a run in pacing `mode`, before the user's: in real time a
+    priority below the loop's. At the loop's own priority, three 5 s runs across processes missed
+    5, 68 and 6 periods of 5000 (jitter p99 0.29-0.69 ms), against 0, 4 and 2 (0.09-0.13 ms) at
+    40; in lockstep a recorder below the loop lost 27 messages of one topic in a CI run of the
+    force controller's kill test."""
+    return [f"thread_priority:={RECORDER_REALTIME_PRIORITY}"] if mode == "realtime" else []
+
+
 @dataclass
 class GraphRun:
     """Outcome of one graph run."""
@@ -210,7 +222,7 @@ def run_graph(
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(monitor)
         with Graph(config, logs, env=run_environment(mode)) as graph:
-            graph.start("mcap_recorder", [*overrides.get("mcap_recorder", []), f"bag_path:={bag}"])
+            graph.start("mcap_recorder", [*recorder_overrides(mode), *overrides.get("mcap_recorder", []), f"bag_path:={bag}"])
             node_overrides = run_overrides(overrides, mode, extra_subscribers=1)  # the sim last: its process starts the run
             grouped = {name: group for group in groups for name in group}
             sim = None

@@ -21,10 +21,11 @@ the middleware, waiting changes no time in the bag; the topics' queues (queue_de
 batch. storage_preset_profile fastwrite (rosbag2's preset) writes no chunks: nothing is
 compressed mid-recording, for a recorder that shares a real-time loop's thread.
 
-Its process runs under SCHED_FIFO at thread_priority (40), below the loop nodes' 50: under the
-default scheduler, beside a lockstep loop under FIFO and a busy process of the host, the
-recorder fell behind by more than the publishers' history and lost messages (README
-"Performance").
+Its process runs under SCHED_FIFO at thread_priority, the loop nodes' 50: under the default
+scheduler, beside a lockstep loop under FIFO and a busy process of the host, the recorder fell
+behind by more than the publishers' history and lost messages, and below the loop (40) it lost
+some once. In real time `hfc run` gives it 40, below the loop, whose timer it would otherwise
+delay (README "`ros2 run` and the nodes").
 
     mcap_recorder --ros-args -p bag_path:=bags/run1 [-p "topics:=[/joint_states]"] [-p storage_preset_profile:=fastwrite]
 """

@@ -295,6 +295,9 @@ def test_realtime_mode_runs_on_the_wall_clock(tmp_path):
         assert "real time: Fast DDS transports FASTDDS_BUILTIN_TRANSPORTS=UDPv4" in text, node  # hfc run's choice for real time
         # SCHED_FIFO at the default priority, or the reason the machine refused it
         assert re.search(r"real time: (SCHED_FIFO priority 50 for the \d+ threads|cannot set SCHED_FIFO priority 50 \()", text), node
+    # the recorder below the loop in real time (graph.recorder_overrides)
+    recorder_log = (tmp_path / "rt.logs" / "mcap_recorder.log").read_text()
+    assert re.search(r"recorder: (SCHED_FIFO priority 40 for the \d+ threads|cannot set SCHED_FIFO priority 40 \()", recorder_log)
     msgs = by_topic(bag)
     assert [m.stamp_ns(s) for s in msgs[m.TOPIC_JOINT_STATES]] == [k * 10_000_000 for k in range(200)]
     # Zero-order hold: each state's effort is one of the commands the mixer sent, or zero before the first.

@@ -159,18 +159,20 @@ def schedulers(pid: int) -> set[tuple[int, int]]:
 
 
 @pytest.mark.parametrize("params, logged, expected", [
-    ((), "recorder: SCHED_FIFO priority 40 for the", {(os.SCHED_FIFO, 40)}),
+    ((), "recorder: SCHED_FIFO priority 50 for the", {(os.SCHED_FIFO, 50)}),
+    (("-p", "thread_priority:=40"), "recorder: SCHED_FIFO priority 40 for the", {(os.SCHED_FIFO, 40)}),
     (("-p", "thread_priority:=0"), "recording to", {(os.SCHED_OTHER, 0)}),
-], ids=["default", "zero"])
-def test_recorder_process_runs_under_fifo_below_the_loop_or_says_why_not(tmp_path: Path, params: tuple, logged: str, expected: set) -> None:
-    """Every thread of the recorder's process under SCHED_FIFO 40, below the loop nodes' 50, where
-    the machine allows it; thread_priority 0 keeps the default scheduler."""
+], ids=["default", "real time's", "zero"])
+def test_recorder_process_runs_under_fifo_or_says_why_not(tmp_path: Path, params: tuple, logged: str, expected: set) -> None:
+    """Every thread of the recorder's process under SCHED_FIFO at thread_priority (the loop nodes' 50
+    by default, 40 as hfc run gives it in real time), where the machine allows it; 0 keeps the
+    default scheduler."""
     log = tmp_path / "recorder.log"
     with open(log, "w") as out:
         proc = subprocess.Popen([sys.executable, "-m", "hybrid_force_control.mcap_recorder_node", "--ros-args", "-p", f"bag_path:={tmp_path / 'bag'}", *params],
                                 cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
     try:
-        refused = "recorder: cannot set SCHED_FIFO priority 40 ("
+        refused = "recorder: cannot set SCHED_FIFO priority "
         wait_until(lambda: logged in log.read_text() or refused in log.read_text(), MATCH_TIMEOUT, f"'{logged}' in the recorder's log", proc)
         got = schedulers(proc.pid)
         proc.send_signal(signal.SIGINT)
