@@ -171,7 +171,7 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool, composed: 
 
     from hybrid_force_control import intraprocess
     from hybrid_force_control import messages as m
-    from hybrid_force_control.timebase import PacingParams, set_fifo
+    from hybrid_force_control.timebase import PacingParams, take_priority
 
     # The processes without the sim run until run() stops them with SIGTERM. As the stack's nodes
     # do (ros_params.run_node), a signal there only ends the loop, and the nodes are destroyed
@@ -188,12 +188,7 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool, composed: 
         hub = intraprocess.install(context, m.INTRAPROCESS_TOPICS) if composed else None
         for r in roles:
             nodes[r] = build(r, context, steps, done)
-        # The scheduler of the stack's processes in lockstep: the loop nodes' (timebase.setup_pacing), the recorder's the same.
-        priority = PacingParams().thread_priority
-        try:
-            set_fifo(priority)
-        except OSError as exc:
-            print(f"floor: cannot set SCHED_FIFO priority {priority} ({exc}); the default scheduler", file=sys.stderr)
+        take_priority(nodes[roles[0]], PacingParams().thread_priority, "floor")  # the scheduler of the stack's processes in lockstep
         ex = executor_of(executor, context)
         for n in nodes.values():
             ex.add_node(n)

@@ -391,7 +391,7 @@ def realtime(tmp: Path, duration: float, composed_mode: bool, run: int = 0) -> d
     m = re.search(r"deadline misses: (\d+) of (\d+) periods; command age p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms; "
                   r"cycle jitter p50 ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms", text)
     diverged = "diverged" in text
-    fifo = re.search(r"real time: SCHED_FIFO priority (\d+)", text)  # timebase.setup_realtime's line (composed: one per node of the process)
+    fifo = re.search(r"real time: SCHED_FIFO priority (\d+)", text)  # timebase.take_priority's line (composed: one per node of the process)
     scheduler = f"SCHED_FIFO {fifo[1]}" if fifo else "default scheduler"
     udp = re.search(r"real time: Fast DDS transports FASTDDS_BUILTIN_TRANSPORTS=(\S+)", text)  # timebase.check_transports's line
     scheduler += f", Fast DDS {udp[1]}" if udp else ", Fast DDS with shared memory"

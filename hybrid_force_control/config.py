@@ -37,7 +37,7 @@ class RecorderConfig:
     storage_preset_profile: str = param("default", "MCAP writer: default, zstd-compressed chunks of 1 MiB; fastwrite, rosbag2's preset of that name: "
                                         "messages straight into the file, no chunk to compress mid-run (`hfc run --composed`'s choice in real time)",
                                         choices=("default", "fastwrite"), read_only=True)
-    thread_priority: int = param(50, "SCHED_FIFO priority (1-99) of every thread of the recorder's process: the loop nodes' (50) in lockstep, so "
+    thread_priority: int = param(PacingParams.thread_priority, "SCHED_FIFO priority (1-99) of every thread of the recorder's process: the loop nodes' in lockstep, so "
                                  "that neither the loop under FIFO nor the host's other work starves it; in real time `hfc run` gives it 40 "
                                  "(graph.RECORDER_REALTIME_PRIORITY), below the loop, so that it never holds a core the sim's timer waits for; "
                                  "0 keeps the default scheduler. Needs CAP_SYS_NICE or an rtprio limit (README '`ros2 run` and the nodes')", 0, 99, read_only=True)

@@ -174,6 +174,7 @@ def test_recorder_process_runs_under_fifo_or_says_why_not(tmp_path: Path, params
     try:
         refused = "recorder: cannot set SCHED_FIFO priority "
         wait_until(lambda: logged in log.read_text() or refused in log.read_text(), MATCH_TIMEOUT, f"'{logged}' in the recorder's log", proc)
+        time.sleep(SETTLE)  # "recording to" comes before main() sets the scheduler: a priority 0 that set one would show by now
         got = schedulers(proc.pid)
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=EXIT_TIMEOUT) == 0
