@@ -20,7 +20,7 @@ from hybrid_force_control.composed import DEFAULT_EXECUTOR, EXECUTORS, run_compo
 from hybrid_force_control.graph import check_groups, run_graph
 from hybrid_force_control.params import ConfigError
 from sim_node.simulator import OutOfRange, PlantDiverged
-from hybrid_force_control.runbag import SCENARIO_FILE, signals_from_bag, write_run_bag
+from hybrid_force_control.runbag import SCENARIO_FILE, signals_from_bag, step_topic_counts, write_run_bag
 
 
 class Progress:
@@ -143,7 +143,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         steps = len(sig.t)
         print(f"{label}: {how}, {steps} of {scenario.sim.steps} steps in {result.wall_s:.1f} s wall; bag {bag}", file=sys.stderr)
         if args.mode == "lockstep" and steps != scenario.sim.steps:
-            print(f"hfc: the bag holds {steps} complete steps, expected {scenario.sim.steps}", file=sys.stderr)
+            counts = ", ".join(f"{topic} {n}" for topic, n in step_topic_counts(bag).items())
+            print(f"hfc: the bag holds {steps} complete steps, expected {scenario.sim.steps} (messages in it: {counts})", file=sys.stderr)
             return 1
     if args.json:
         print(json.dumps(m))

@@ -255,10 +255,27 @@ def run_graph(
                                    + (", which ends with where its threads were" if code == -signal.SIGKILL else ""))
         elif code and "sim_node" not in names:
             result.warnings.append(f"{label} exited with status {code}; see {log}")
+    result.warnings += recorder_losses(graph.log_of("mcap_recorder"))
     if result.returncodes.get("sim_node") != 0:
         log = graph.log_of("sim_node")
         raise ConfigError(f"sim_node exited with status {result.returncodes.get('sim_node')}{last_error(log)}; see {log}")
     return result
+
+
+def recorder_losses(log: Path) -> list[str]:
+    """A warning naming the messages the recorder's log says the middleware lost, or none: such a
+    message was dropped from its publisher's history before the recorder took it, so the bag
+    lacks it."""
+    from hybrid_force_control.mcap_recorder_node import losses_in_log
+
+    try:
+        lost = losses_in_log(log.read_text(errors="replace"))
+    except OSError:
+        return []
+    if not lost:
+        return []
+    topics = ", ".join(f"{topic} {n}" for topic, n in lost.items())
+    return [f"the bag lacks {sum(lost.values())} messages that the middleware lost before the recorder took them ({topics}); see {log}"]
 
 
 def last_error(log: Path) -> str:

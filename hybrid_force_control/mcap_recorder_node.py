@@ -32,6 +32,7 @@ delay (README "`ros2 run` and the nodes").
 from __future__ import annotations
 
 import functools
+import re
 import signal
 import threading
 import time
@@ -57,6 +58,7 @@ from hybrid_force_control.timebase import take_priority
 BATCH_S = 0.01  # s between a wake-up and the take of everything queued
 DRAIN_QUIET_S = 0.2  # s without a message that ends the drain after a stop signal
 DRAIN_LIMIT_S = 5.0  # s, the longest the drain may take
+LOST = "lost by the middleware"  # summary()'s words for the messages the middleware reported lost
 NO_INFO: dict[str, Any] = {}  # the message info of a message that did not come through the middleware
 
 
@@ -185,8 +187,13 @@ class McapRecorder(Node):
         lines = [f"bag {self.writer.path}: {sum(counts.values())} messages on {len(counts)} topics"]
         for name, count in counts.items():
             lost = self.lost.get(name, 0)
-            lines.append(f"  {name}: {count}" + (f" ({lost} lost by the middleware)" if lost else ""))
+            lines.append(f"  {name}: {count}" + (f" ({lost} {LOST})" if lost else ""))
         return lines
+
+
+def losses_in_log(text: str) -> dict[str, int]:
+    """{topic: messages lost} from the summary() lines in a recorder's log text."""
+    return {m[1]: int(m[2]) for m in re.finditer(rf"\s(/\S*): \d+ \((\d+) {LOST}\)$", text, re.MULTILINE)}
 
 
 def take_batch(executor, node: Node) -> None:

@@ -53,6 +53,15 @@ def read_topics(path: str | Path, topics: list[str]) -> dict[str, list]:
     return out
 
 
+STEP_TOPICS = (m.TOPIC_WRENCH, m.TOPIC_EE_POSE, m.TOPIC_COMMAND)  # a step is complete in a bag that holds its message on each
+
+
+def step_topic_counts(path: str | Path) -> dict[str, int]:
+    """{topic: messages in the bag} for STEP_TOPICS, from the bag's summary."""
+    counts = {t.name: t.message_count for t in BagReader(path).topics()}
+    return {topic: counts.get(topic, 0) for topic in STEP_TOPICS}
+
+
 def signals_from_bag(path: str | Path, scenario: Scenario) -> Signals:
     """The metrics' signals from a bag of the graph; y_d and x_d come from the scenario."""
     msgs = read_topics(path, [m.TOPIC_WRENCH, m.TOPIC_EE_POSE, m.TOPIC_COMMAND, m.TOPIC_FORCE_STATE])
@@ -60,7 +69,7 @@ def signals_from_bag(path: str | Path, scenario: Scenario) -> Signals:
     pose = {m.stamp_ns(p): (p.pose.position.x, p.pose.position.y) for p in msgs[m.TOPIC_EE_POSE]}
     command = {m.stamp_ns(c): m.effort(c) for c in msgs[m.TOPIC_COMMAND]}
     units = {m.stamp_ns(s): s.position[m.STATE_NAMES.index("n_units")] for s in msgs[m.TOPIC_FORCE_STATE]}
-    t_ns = np.array(sorted(t for t in command if t in wrench and t in pose))  # the completed steps
+    t_ns = np.array(sorted(t for t in command if t in wrench and t in pose))  # the completed steps (STEP_TOPICS)
     t_s = ns_to_s(t_ns)
     position = PositionController(scenario.position)
     contact = scenario.plant.contact

@@ -247,6 +247,53 @@ def test_a_node_writes_its_threads_stacks_on_the_stacks_signal_and_runs_on(tmp_p
         assert stop_processes(procs) == [0]
 
 
+RECORDER_STOPPED_S = 3.0  # s: more steps than the publishers' history of 1000 at any rate above 333 steps/s
+LOSS_RUN_S = 8.0  # s of sim time: a run still going when the recorder resumes
+
+
+def test_a_run_whose_recorder_fell_behind_says_what_the_bag_lacks(tmp_path):
+    """A recorder held still (SIGSTOP) for longer than the publishers' history lasts: the loop
+    runs on (or stalls and publishes a state again) and hfc run exits 1, naming how many messages of each topic that makes a step the
+    bag holds. Where the middleware reported the messages it dropped, hfc names those too, and
+    they are the ones the bag lacks: recorded + lost = published, topic by topic. (After such a
+    stall, some of the recorder's subscriptions may never receive again, with no report: README
+    "Recording".)"""
+    bag, logs = tmp_path / "behind", tmp_path / "behind.logs"
+    proc = subprocess.Popen([*HFC, "run", str(PAPER["pd"]), "--bag", str(bag), "--duration", str(LOSS_RUN_S)],
+                            env=ros_environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        sim_log = logs / "sim_node.log"
+        wait_until(lambda: sim_log.exists() and "graph connected" in sim_log.read_text(), 120.0, "the run to start", proc)
+        recorder = next(pid for pid in map(int, subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split())
+                        if "mcap_recorder" in Path(f"/proc/{pid}/cmdline").read_text(errors="replace"))
+        time.sleep(0.5)
+        os.kill(recorder, signal.SIGSTOP)
+        time.sleep(RECORDER_STOPPED_S)
+        os.kill(recorder, signal.SIGCONT)
+        _, stderr = proc.communicate(timeout=RUN_TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)  # hfc stops every node it started
+            proc.communicate(timeout=60)
+    assert proc.returncode == 1, stderr
+    steps = load_scenario(PAPER["pd"], {"sim_node": {"duration": LOSS_RUN_S}}).sim.steps
+    recorded = {topic: len(msgs) for topic, msgs in by_topic(bag).items()}
+    holds = re.search(rf"hfc: the bag holds \d+ complete steps, expected {steps} \(messages in it: ([^)]*)\)", stderr)
+    assert holds, stderr
+    assert dict(item.rsplit(" ", 1) for item in holds[1].split(", ")) == {t: str(recorded.get(t, 0)) for t in (m.TOPIC_WRENCH, m.TOPIC_EE_POSE, m.TOPIC_COMMAND)}
+    warning = re.search(r"hfc: warning: the bag lacks (\d+) messages that the middleware lost before the recorder took them \(([^)]*)\)", stderr)
+    log = (logs / "mcap_recorder.log").read_text()
+    assert (warning is not None) == ("lost by the middleware" in log), stderr
+    if warning:
+        lost = {topic: int(n) for topic, n in (item.rsplit(" ", 1) for item in warning[2].split(", "))}
+        assert sum(lost.values()) == int(warning[1])
+        # a state the sim published again, after a command that came late in the stall, is answered again on every step topic
+        again = re.search(r"(\d+) state\(s\) were published again", sim_log.read_text())
+        for topic, n in lost.items():
+            published = count_of(topic, steps) + (int(again[1]) if again and topic != m.TOPIC_CLOCK else 0)
+            assert n > 0 and recorded[topic] + n == published, (topic, recorded[topic], n, published)
+
+
 def test_graph_run_stops_where_the_state_leaves_the_guards_range(tmp_path):
     """A lockstep run whose arm goes beyond the sim's input limits stops at once, at the offline
     engine's step, with the reason in the sim's log; the bag holds every state up to there, each
