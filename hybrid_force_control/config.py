@@ -23,7 +23,7 @@ from hybrid_force_control.position import PositionConfig
 from hybrid_force_control.rbfln import RanParams
 from hybrid_force_control.timebase import PacingParams
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
-from sim_node.simulator import SimNodeParams, SimParams
+from sim_node.simulator import SimNodeParams, SimParams, start_joints
 
 
 @dataclass(frozen=True)
@@ -155,9 +155,11 @@ def scenario_from_parameters(params: Mapping[str, Mapping[str, Any]]) -> Scenari
         values = {k: v for k, v in params.get(node, {}).items() if k not in ROS_BUILTIN}
         return build_node_config(node, cls, values)
 
+    plant, sim = Plant(cfg("sim_node", ArmParams), cfg("sim_node", ContactParams), cfg("sim_node", DisturbanceParams)), cfg("sim_node", SimParams)
+    start_joints(plant.arm, sim)  # a start the arm cannot reach is refused here, before any run
     return Scenario(
-        plant=Plant(cfg("sim_node", ArmParams), cfg("sim_node", ContactParams), cfg("sim_node", DisturbanceParams)),
-        sim=cfg("sim_node", SimParams),
+        plant=plant,
+        sim=sim,
         position=cfg("position_controller", PositionConfig),
         force=cfg("force_controller", ForceConfig),
         force_arm=cfg("force_controller", ArmParams),

@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hybrid_force_control.arm import elbow_sign, ik, inverse_kinematics
+from hybrid_force_control.arm import ArmParams, elbow_sign, ik
 from hybrid_force_control.guard import GuardParams
 from hybrid_force_control.lanes import SCALAR, Ops, clip
 from hybrid_force_control.params import ConfigError, param
@@ -93,6 +93,18 @@ class Measurement(NamedTuple):
     tau: tuple  # (tau1, tau2) N m, torque applied over the previous period
 
 
+def start_joints(arm: ArmParams, sim: SimParams, ops: Ops = SCALAR, lanes: int | None = None) -> tuple:
+    """(q1, q2), rad: the joints that put the tool at (start_x, start_y) on the elbow branch; on a
+    batch of `lanes`, arrays (an arm that cannot reach the start gives NaN lanes). On floats,
+    raises ConfigError when the start is out of the arm's reach."""
+    start = (sim.start_x, sim.start_y) if lanes is None else (np.full(lanes, sim.start_x), np.full(lanes, sim.start_y))
+    try:
+        return ik(arm, *start, elbow_sign(sim.elbow), ops)
+    except ValueError:
+        raise ConfigError(f"start_x, start_y = ({sim.start_x}, {sim.start_y}) m is out of the arm's reach: its tool reaches "
+                          f"{abs(arm.l1 - arm.l2):g} to {arm.l1 + arm.l2:g} m from the base (l1 = {arm.l1:g} m, l2 = {arm.l2:g} m)") from None
+
+
 class Simulator:
     """Mutable plant state; starts at rest at the configured tool position.
 
@@ -112,8 +124,7 @@ class Simulator:
         self._dt = ns_to_s(self.dt_ns)  # s
         self.k = 0
         self.t_ns = 0  # ns, k dt: kept with k (read at every step by measure() and advance())
-        q1, q2 = inverse_kinematics(plant.arm, np.array([sim.start_x, sim.start_y]), sim.elbow).tolist() if lanes is None else \
-            ik(plant.arm, np.full(lanes, sim.start_x), np.full(lanes, sim.start_y), elbow_sign(sim.elbow), ops)
+        q1, q2 = start_joints(plant.arm, sim, ops, lanes)
         zero = 0.0 if lanes is None else np.zeros(lanes)
         self.q = (q1, q2)
         self.dq = (zero, zero)

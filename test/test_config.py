@@ -128,6 +128,15 @@ def test_out_of_range_value_is_refused(write, node, key, value):
     assert_refused(write(block(node, key, value)), key)
 
 
+@pytest.mark.parametrize("x, y", [(1.9, 0.0), (0.0, -1.85), (0.1, 0.05)])  # beyond l1 + l2 = 1.8 m, or within |l1 - l2| = 0.2 m
+def test_a_start_out_of_the_arms_reach_is_refused(write, x, y):
+    """A start the arm cannot reach is refused at load, before any run, naming the start and the reach."""
+    path = write(f"sim_node:\n  ros__parameters:\n    start_x: {x}\n    start_y: {y}\n")
+    with pytest.raises(ConfigError, match=re.escape(f"start_x, start_y = ({x}, {y}) m is out of the arm's reach: its tool reaches 0.2 to 1.8 m")):
+        load_scenario(path)
+    load_scenario(write("sim_node:\n  ros__parameters:\n    start_x: 1.79\n    start_y: 0.0\n"))  # just inside
+
+
 @pytest.mark.parametrize("node, key, value", [
     ("sim_node", "contact_model", "sticky"),
     ("sim_node", "elbow", "sideways"),

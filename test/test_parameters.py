@@ -120,6 +120,21 @@ def test_bad_params_file_exits_2_with_one_line_naming_the_key(tmp_path, corrupt)
     assert len(lines) == 1 and key in lines[0], output
 
 
+def test_sim_node_refuses_a_start_out_of_its_arms_reach_in_one_line(tmp_path):
+    """A start the arm cannot reach (-p start_x:=5.0, beyond l1 + l2): exit status 2, one line naming it, no traceback."""
+    log = tmp_path / "sim_node.log"
+    with processes(start("sim_node", PD, "start_x:=5.0", log=log)) as (proc,):
+        try:
+            proc.wait(timeout=TIMEOUT)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"sim_node still runs {TIMEOUT} s after start with an unreachable start")
+    output = log.read_text()
+    lines = [line for line in output.splitlines() if line.strip()]
+    assert proc.returncode == 2, f"exit status {proc.returncode}, output:\n{output}"
+    assert "Traceback" not in output
+    assert len(lines) == 1 and "start_x, start_y = (5.0, 0.0) m is out of the arm's reach" in lines[0], output
+
+
 # --- descriptors --------------------------------------------------------------------------------
 def test_descriptors_carry_description_read_only_and_range():
     """DescribeParameters gives every parameter its description, controller read_only, and gamma/pd_p their float ranges."""
