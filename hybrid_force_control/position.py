@@ -17,7 +17,9 @@ things keep them apart (README, "Hybrid split"):
   J^-T K_p J^-1 is not diagonal.
 The normal axis belongs to the force loop alone. With `selection: false` the node applies
 (2.2) literally towards r_d = [x_d, y_d(t)], x_d = wall_x + f_d / k_e being where the nominal
-wall gives f_d, for comparison.
+wall gives f_d, for comparison. Either way, a desired point beyond the arm's reach (y_d(t) runs
+on without end) is moved radially to the nearest point the arm reaches (arm.clamp_to_reach,
+1 mm inside the annulus, where the desired joint rates J^-1 dr_d stay finite).
 """
 from __future__ import annotations
 
@@ -80,8 +82,8 @@ class PositionController:
         (x_d, y_d), (dx_d, dy_d) = self.desired(t)
         x, _, j00, j01, j10, j11 = kinematics(arm, q1, q2, ops)
         if self.config.selection:  # the normal axis is the force loop's: no x error for the PD
-            x_d, y_d = clamp_to_reach(arm, x, y_d, ops)
-            dx_d = j00 * v1 + j01 * v2
+            x_d, dx_d = x, j00 * v1 + j01 * v2
+        x_d, y_d = clamp_to_reach(arm, x_d, y_d, ops)  # a path beyond the arm's reach: its nearest reachable point
         qd1, qd2 = ik(arm, x_d, y_d, self.sign, ops)
         _, _, k00, k01, k10, k11 = kinematics(arm, qd1, qd2, ops)
         det_d = k00 * k11 - k01 * k10

@@ -169,15 +169,16 @@ POSITION_STATES = [(tuple(q.tolist()), tuple(dq.tolist())) for q, dq in zip(_q[n
 def pd_2_2(cfg: PositionConfig, t: float, q, dq, keep_measured_x: bool = False) -> np.ndarray:
     """(2.2)-(2.3) by hand: q_d = IK(r_d), dq_d = J(q_d)^-1 dr_d.
 
-    r_d = [x_d, y_d(t)], or with keep_measured_x the tool's own x and x rate in place of x_d and 0.
+    r_d = [x_d, y_d(t)], or with keep_measured_x the tool's own x and x rate in place of x_d and 0;
+    moved into reach, as the controller does, when it lies beyond l1 + l2.
     """
     arm = ArmParams(l1=cfg.l1, l2=cfg.l2)
     r_d = np.array([cfg.wall_x + cfg.f_d / cfg.wall_stiffness, cfg.y_d0 + cfg.y_d_rate * t])
     dr_d = np.array([0.0, cfg.y_d_rate])
-    if keep_measured_x:  # moved into reach, as the controller does, when [x, y_d] is beyond l1 + l2
+    if keep_measured_x:
         r_d[0] = forward_kinematics(arm, np.asarray(q))[0]
-        r_d = np.array(clamp_to_reach(arm, float(r_d[0]), float(r_d[1])))
         dr_d[0] = (jacobian(arm, np.asarray(q)) @ np.asarray(dq))[0]
+    r_d = np.array(clamp_to_reach(arm, float(r_d[0]), float(r_d[1])))
     q_d = inverse_kinematics(arm, r_d, cfg.elbow)
     dq_d = np.linalg.solve(jacobian(arm, q_d), dr_d)
     return -np.asarray(cfg.kp) * (np.asarray(q) - q_d) - np.asarray(cfg.kv) * (np.asarray(dq) - dq_d)
@@ -203,6 +204,24 @@ def test_position_without_selection_is_2_2_literally(t, q, dq):
     """With selection off, tau_p = -K_p (q - q_d) - K_v (dq - dq_d), per joint."""
     cfg = PositionConfig(kp=(2500.0, 1800.0), kv=(150.0, 90.0), selection=False)
     np.testing.assert_allclose(PositionController(cfg).step(t, q, dq), pd_2_2(cfg, t, q, dq), rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("selection", [True, False])
+@pytest.mark.parametrize("q, dq", POSITION_STATES[:3])
+def test_position_beyond_the_arms_reach_aims_at_its_nearest_reachable_point(selection, q, dq):
+    """y_d(t) runs on without end: at t = 40 and 100 s [x_d, y_d] lies beyond l1 + l2 = 1.8 m. The
+    PD aims at the nearest point the arm reaches (1 mm inside), with or without selection,
+    instead of failing in the inverse kinematics."""
+    cfg = PositionConfig(kp=(2500.0, 1800.0), kv=(150.0, 90.0), selection=selection)
+    for t in (40.0, 100.0):
+        assert np.hypot(*PositionController(cfg).desired(t)[0]) > cfg.l1 + cfg.l2
+        tau_p = PositionController(cfg).step(t, q, dq)
+        if not selection:
+            np.testing.assert_allclose(tau_p, pd_2_2(cfg, t, q, dq), rtol=1e-12, atol=1e-9)
+        else:
+            J = jacobian(ArmParams(l1=cfg.l1, l2=cfg.l2), np.array(q))
+            F_p, F_pd = np.linalg.solve(J.T, tau_p), np.linalg.solve(J.T, pd_2_2(cfg, t, q, dq, keep_measured_x=True))
+            assert F_p[1] == pytest.approx(F_pd[1], rel=1e-9)
 
 
 @pytest.mark.parametrize("t", POSITION_T)
