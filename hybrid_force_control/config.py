@@ -7,6 +7,8 @@ and refuses what a node would refuse or silently ignore: unknown nodes, unknown 
 """
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -24,6 +26,66 @@ from hybrid_force_control.rbfln import RanParams
 from hybrid_force_control.timebase import PacingParams
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
 from sim_node.simulator import SimNodeParams, SimParams, start_joints
+
+
+# rcl's typing of an unquoted scalar (rcl_yaml_param_parser, parse.c get_value): these words are
+# bools; then a whole-string strtol(value, 0) is an int, a whole-string strtod(value) a double
+# (.nan and .inf forms too), anything else a string. PyYAML's YAML 1.1 typing differs: 1e-3 and
+# nan are strings to it and doubles to a node, 1_000.0 a float to it and a string to a node.
+RCL_TRUE = frozenset("Y y yes Yes YES true True TRUE on On ON".split())
+RCL_FALSE = frozenset("N n no No NO false False FALSE off Off OFF".split())
+_RCL_INT = re.compile(r"([+-]?)(0[xX][0-9a-fA-F]+|0[0-7]*|[1-9][0-9]*)")
+_RCL_DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|infinity|nan)", re.IGNORECASE)
+_RCL_HEX_FLOAT = re.compile(r"[+-]?0[xX]([0-9a-fA-F]+\.?[0-9a-fA-F]*|\.[0-9a-fA-F]+)([pP][+-]?\d+)?")
+_RCL_SPECIAL = {f"{sign}.{word}": float(f"{sign}{word[:3]}") for sign in ("", "+", "-") for word in ("inf", "Inf", "INF")}
+_RCL_SPECIAL.update({".nan": math.nan, ".NaN": math.nan, ".NAN": math.nan})
+INT64 = 2**63
+
+
+def rcl_scalar(text: str) -> Any:
+    """The value rcl gives the unquoted YAML scalar `text`: bool, int, float or str."""
+    if text in RCL_TRUE or text in RCL_FALSE:
+        return text in RCL_TRUE
+    m = _RCL_INT.fullmatch(text)
+    if m:
+        digits = m[2]
+        value = int(digits, 16) if digits[:2] in ("0x", "0X") else int(digits, 8) if digits.startswith("0") else int(digits)
+        value = -value if m[1] == "-" else value
+        if -INT64 <= value < INT64:  # strtol's range; beyond it, strtod reads the digits as a double
+            return value
+    if text in _RCL_SPECIAL:
+        return _RCL_SPECIAL[text]
+    if _RCL_DECIMAL.fullmatch(text) or _RCL_HEX_FLOAT.fullmatch(text):
+        value = float.fromhex(text) if "x" in text.lower() else float(text)
+        if math.isinf(value) and "inf" not in text.lower():  # strtod's ERANGE: rcl keeps the text
+            return text
+        return value
+    return text
+
+
+class RclLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with rcl's typing of unquoted scalars (rcl_scalar): a file or a -p value
+    means here what it means to a node. Quoted scalars stay strings, as in rcl."""
+
+
+RclLoader.yaml_implicit_resolvers = {k: [(tag, rx) for tag, rx in v if tag == "tag:yaml.org,2002:null"]
+                                     for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+RclLoader.add_implicit_resolver("!rcl", re.compile(r".+", re.DOTALL), None)
+RclLoader.add_constructor("!rcl", lambda loader, node: rcl_scalar(loader.construct_scalar(node)))
+
+
+def load_yaml(text: str) -> Any:
+    """text parsed as YAML with rcl's scalar typing (RclLoader)."""
+    return yaml.load(text, Loader=RclLoader)
+
+
+class RclDumper(yaml.SafeDumper):
+    """PyYAML's safe dumper that quotes every string rcl would read as something else (rcl_scalar):
+    'y', '1e5' and 'nan' are plain strings to PyYAML and a bool or doubles to a node."""
+
+
+RclDumper.add_representer(str, lambda dumper, text: dumper.represent_scalar(
+    "tag:yaml.org,2002:str", text, style="'" if rcl_scalar(text) != text or not isinstance(rcl_scalar(text), str) else None))
 
 
 @dataclass(frozen=True)
@@ -109,7 +171,7 @@ def read_parameter_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """{node: {parameter: value}} as the nodes of this package would receive them from `path`."""
     path = Path(path)
     try:
-        tree = yaml.safe_load(path.read_text())
+        tree = load_yaml(path.read_text())
     except OSError as exc:
         raise ConfigError(f"cannot read {path}: {exc.strerror}") from exc
     except yaml.YAMLError as exc:
@@ -181,7 +243,7 @@ def parse_overrides(items: Sequence[str]) -> dict[str, dict[str, Any]]:
             raise ConfigError(f"--set {item!r}: unknown node '{node}' (known: {', '.join(NODE_PARAMS)})")
         if name not in node_parameter_names(node):
             raise ConfigError(f"--set {item!r}: {node} has no parameter '{name}'")
-        out.setdefault(node, {})[name] = yaml.safe_load(text)
+        out.setdefault(node, {})[name] = load_yaml(text)
     return out
 
 
@@ -192,7 +254,7 @@ def write_parameter_file(params: Mapping[str, Mapping[str, Any]], path: str | Pa
 
     tree = {node: {"ros__parameters": {k: plain(v) for k, v in sorted(values.items())}} for node, values in params.items() if values}
     path = Path(path)
-    path.write_text(yaml.safe_dump(tree, sort_keys=False, default_flow_style=None))
+    path.write_text(yaml.dump(tree, Dumper=RclDumper, sort_keys=False, default_flow_style=None))
     return path
 
 

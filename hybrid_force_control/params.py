@@ -65,7 +65,8 @@ def check_value(field: dataclasses.Field, value: Any) -> Any:
     name, meta, k = field.name, field.metadata, kind(field.default)
     if k == "float":
         if isinstance(value, bool) or not isinstance(value, float):
-            raise ConfigError(f"{name}: expected a float, got {value!r} (write 5.0, not 5)")
+            hint = f" (write {value}.0, not {value})" if isinstance(value, int) and not isinstance(value, bool) else ""
+            raise ConfigError(f"{name}: expected a float, got {value!r}{hint}")
         values = (value,)
     elif k == "float_array":
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, float) and not isinstance(v, bool) for v in value):

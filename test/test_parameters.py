@@ -85,6 +85,52 @@ def test_node_reports_the_values_of_its_params_file():
     assert default["gamma"] == ForceConfig.gamma
 
 
+# Unquoted scalars whose YAML 1.1 type (PyYAML) is not rcl's, and some whose type is the same.
+RCL_SCALARS = ["1e-1", "5.7e1", "1E-3", "nan", "NaN", "inf", "-inf", ".nan", ".inf", "-.inf", "1_000.0", "1e400", "0x1p3",
+               ".5", "5.", "+1.5", "5", "-3", "0x10", "010", "0", "yes", "y", "Off", "n", "abc", "1.0.0"]
+
+
+def test_scalars_are_typed_as_rcl_types_them(tmp_path):
+    """config.rcl_scalar gives each unquoted scalar the type and value that rcl's parameter file
+    parser gives it, checked against rcl itself (a node's parameters from --params-file); the same
+    texts as strings, written by write_parameter_file, stay strings to rcl."""
+    from rclpy.context import Context
+    from rclpy.node import Node
+    import rclpy
+
+    from hybrid_force_control.config import rcl_scalar, write_parameter_file
+
+    path = tmp_path / "scalars.yaml"
+    path.write_text("probe:\n  ros__parameters:\n" + "".join(f"    p{i}: {text}\n" for i, text in enumerate(RCL_SCALARS)))
+    # The same texts as string values, written by write_parameter_file (a run's scenario.yaml): quoted where rcl would retype them.
+    written = write_parameter_file({"probe": {f"s{i}": text for i, text in enumerate(RCL_SCALARS)}}, tmp_path / "strings.yaml")
+    context = Context()
+    rclpy.init(context=context, args=["--ros-args", "--params-file", str(path), "--params-file", str(written)])
+    try:
+        node = Node("probe", context=context, automatically_declare_parameters_from_overrides=True)
+        for i, text in enumerate(RCL_SCALARS):
+            rcl, ours = node.get_parameter(f"p{i}").value, rcl_scalar(text)
+            assert type(ours) is type(rcl) and (ours == rcl or (ours != ours and rcl != rcl)), (text, rcl, ours)
+            assert node.get_parameter(f"s{i}").value == text
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_exponent_floats_load_in_a_node_and_offline_alike(tmp_path):
+    """`gamma: 1e-1` is a double to rcl (PyYAML alone reads a string): force_controller starts with
+    it and reports 0.1, and load_scenario reads the same value from the same file."""
+    tree = yaml.safe_load(PD.read_text())
+    tree["force_controller"]["ros__parameters"]["gamma"] = 0.1
+    text = yaml.safe_dump(tree, sort_keys=False).replace("gamma: 0.1", "gamma: 1e-1")
+    assert "gamma: 1e-1" in text
+    path = tmp_path / "exponent.yaml"
+    path.write_text(text)
+    assert load_scenario(path).force.gamma == 0.1
+    with processes(start("force_controller", path)), probe() as p:
+        assert get(p, "force_controller", "gamma")["gamma"] == 0.1
+
+
 def _unknown_key(tree: dict) -> str:
     tree["force_controller"]["ros__parameters"]["pd_gain"] = 57.0
     return "pd_gain"
