@@ -219,6 +219,8 @@ def scenario_from_parameters(params: Mapping[str, Mapping[str, Any]]) -> Scenari
 
     plant, sim = Plant(cfg("sim_node", ArmParams), cfg("sim_node", ContactParams), cfg("sim_node", DisturbanceParams)), cfg("sim_node", SimParams)
     start_joints(plant.arm, sim)  # a start the arm cannot reach is refused here, before any run
+    if sim.steps < 1:  # the engine runs zero steps (engine.run), but a scenario has metrics to show
+        raise ConfigError(f"duration = {sim.duration} s holds no step of dt = {sim.dt} s: a run takes at least one")
     return Scenario(
         plant=plant,
         sim=sim,

@@ -128,6 +128,13 @@ def test_out_of_range_value_is_refused(write, node, key, value):
     assert_refused(write(block(node, key, value)), key)
 
 
+@pytest.mark.parametrize("duration", ["0.0", "0.0004"])  # below one step of dt = 1 ms
+def test_a_run_shorter_than_one_step_is_refused(write, duration):
+    """A duration that holds no step is refused naming it (it ended in an IndexError of the metrics)."""
+    assert_refused(write(block("sim_node", "duration", duration)), "duration")
+    assert load_scenario(write(block("sim_node", "duration", "0.001"))).sim.steps == 1
+
+
 @pytest.mark.parametrize("x, y", [(1.9, 0.0), (0.0, -1.85), (0.1, 0.05)])  # beyond l1 + l2 = 1.8 m, or within |l1 - l2| = 0.2 m
 def test_a_start_out_of_the_arms_reach_is_refused(write, x, y):
     """A start the arm cannot reach is refused at load, before any run, naming the start and the reach."""
