@@ -36,7 +36,7 @@ import numpy as np
 from hybrid_force_control.batch import run_batch
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.engine import Scenario
-from hybrid_force_control.params import ConfigError
+from hybrid_force_control.params import ConfigError, check_value
 
 DEFAULT_CONFIGS = ("config/paper_pd.yaml", "config/paper_rbfln_hji.yaml", "config/paper_rbfln_hji_adaptive.yaml")
 FACTORS = ("wall_stiffness", "mass_factor", "disturbance_amplitude", "friction_factor")
@@ -83,6 +83,17 @@ def with_factors(base: Scenario, factors: dict[str, float]) -> Scenario:
             joint_viscous=tuple(k * v for v in d.joint_viscous), joint_coulomb=tuple(k * v for v in d.joint_coulomb),
         ),
     ))
+
+
+def check_ranges(base: Scenario, ranges: Ranges) -> None:
+    """Raise ConfigError if a draw of ranges gives base a plant that a scenario file could not
+    hold (a parameter beyond its declared bounds, e.g. wall_stiffness below 1 N/m): with_factors
+    is linear in each factor, so the ranges' two corners bound every draw."""
+    for end in (0, 1):
+        plant = with_factors(base, {name: getattr(ranges, name)[end] for name in FACTORS}).plant
+        for part in (plant.arm, plant.contact, plant.disturbance):
+            for field in dataclasses.fields(part):
+                check_value(field, getattr(part, field.name))
 
 
 def run_chunk(base: Scenario, ranges: Ranges, seed: int, indices: Sequence[int]) -> list[dict]:
@@ -281,8 +292,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             if not args.duration > 0.0:
                 raise ConfigError("--duration must be positive")
             s = dataclasses.replace(s, sim=dataclasses.replace(s.sim, duration=args.duration))
+            if s.sim.steps < 1:
+                raise ConfigError(f"--duration {args.duration} s holds no step of dt = {s.sim.dt} s")
         bases[Path(config).stem] = s
     ranges = Ranges(**{name: getattr(args, name) for name in FACTORS})
+    for config, base in zip(args.configs, bases.values()):
+        try:
+            check_ranges(base, ranges)
+        except ConfigError as exc:
+            raise ConfigError(f"the ranges give {config} a plant beyond its parameters' bounds: {exc}") from None
     workers = args.workers or os.cpu_count() or 1
     chunk = args.chunk or min(MAX_CHUNK, math.ceil(args.runs / workers))  # one batch per worker and controller
     bar = Bar(args.runs * len(bases), enabled=sys.stderr.isatty())

@@ -73,6 +73,12 @@ def test_local_sweep_writes_table_csv_and_plots(tmp_path):
     (["--runs", "0"], "must be at least 1"),
     (["--wall-stiffness", "200:50"], "LOW <= HIGH"),
     (["--wall-stiffness", "abc"], "LOW:HIGH"),
+    # draws beyond the plant parameters' bounds, which a scenario file could not hold
+    (["--wall-stiffness", "0:100"], "wall_stiffness: 0.0 is below the minimum 1.0"),
+    (["--mass-factor=0:1"], "m2: 0.0 is below the minimum"),
+    (["--friction-factor=-1:1"], "joint_viscous: -0.5 is below the minimum 0.0"),
+    (["--disturbance-amplitude=-1:1"], "disturbance_amplitude: -1.0 is below the minimum 0.0"),
+    (["--duration", "0.0001"], "holds no step"),
 ])
 def test_bad_arguments_are_refused_with_a_reason(tmp_path, args, message):
     proc = subprocess.run([HFC, "sweep", *args, "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=60)
