@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -56,10 +57,12 @@ def rcl_scalar(text: str) -> Any:
     if text in _RCL_SPECIAL:
         return _RCL_SPECIAL[text]
     if _RCL_DECIMAL.fullmatch(text) or _RCL_HEX_FLOAT.fullmatch(text):
-        value = float.fromhex(text) if "x" in text.lower() else float(text)
-        if math.isinf(value) and "inf" not in text.lower():  # strtod's ERANGE: rcl keeps the text
-            return text
-        return value
+        hexadecimal = "x" in text.lower()
+        value = float.fromhex(text) if hexadecimal else float(text)
+        mantissa = re.split("[pP]" if hexadecimal else "[eE]", text)[0]
+        overflow = math.isinf(value) and "inf" not in text.lower()
+        underflow = 0.0 < abs(value) < sys.float_info.min or (value == 0.0 and re.search("[1-9a-fA-F]" if hexadecimal else "[1-9]", mantissa[2:] if hexadecimal else mantissa))
+        return text if overflow or underflow else value  # strtod's ERANGE: rcl keeps the text
     return text
 
 
@@ -85,7 +88,7 @@ class RclDumper(yaml.SafeDumper):
 
 
 RclDumper.add_representer(str, lambda dumper, text: dumper.represent_scalar(
-    "tag:yaml.org,2002:str", text, style="'" if rcl_scalar(text) != text or not isinstance(rcl_scalar(text), str) else None))
+    "tag:yaml.org,2002:str", text, style=None if isinstance(rcl_scalar(text), str) else "'"))
 
 
 @dataclass(frozen=True)

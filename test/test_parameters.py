@@ -86,7 +86,7 @@ def test_node_reports_the_values_of_its_params_file():
 
 
 # Unquoted scalars whose YAML 1.1 type (PyYAML) is not rcl's, and some whose type is the same.
-RCL_SCALARS = ["1e-1", "5.7e1", "1E-3", "nan", "NaN", "inf", "-inf", ".nan", ".inf", "-.inf", "1_000.0", "1e400", "0x1p3",
+RCL_SCALARS = ["1e-1", "5.7e1", "1E-3", "nan", "NaN", "inf", "-inf", ".nan", ".inf", "-.inf", "1_000.0", "1e400", "1e-400", "1e-310", "0e5", "0x1p3", "08",
                ".5", "5.", "+1.5", "5", "-3", "0x10", "010", "0", "yes", "y", "Off", "n", "abc", "1.0.0"]
 
 
