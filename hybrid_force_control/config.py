@@ -59,9 +59,9 @@ def rcl_scalar(text: str) -> Any:
     if _RCL_DECIMAL.fullmatch(text) or _RCL_HEX_FLOAT.fullmatch(text):
         hexadecimal = "x" in text.lower()
         value = float.fromhex(text) if hexadecimal else float(text)
-        mantissa = re.split("[pP]" if hexadecimal else "[eE]", text)[0]
+        mantissa = re.split("[pP]" if hexadecimal else "[eE]", text)[0].lower().split("x")[-1]  # its digits
         overflow = math.isinf(value) and "inf" not in text.lower()
-        underflow = 0.0 < abs(value) < sys.float_info.min or (value == 0.0 and re.search("[1-9a-fA-F]" if hexadecimal else "[1-9]", mantissa[2:] if hexadecimal else mantissa))
+        underflow = 0.0 < abs(value) < sys.float_info.min or (value == 0.0 and re.search("[1-9a-f]" if hexadecimal else "[1-9]", mantissa))
         return text if overflow or underflow else value  # strtod's ERANGE: rcl keeps the text
     return text
 
