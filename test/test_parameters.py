@@ -153,32 +153,27 @@ def test_bad_params_file_exits_2_with_one_line_naming_the_key(tmp_path, corrupt)
     key = corrupt(tree)
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump(tree, sort_keys=False))
-    log = tmp_path / "force_controller.log"
-    with processes(start("force_controller", bad, log=log)) as (proc,):
-        try:
-            proc.wait(timeout=TIMEOUT)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"force_controller still runs {TIMEOUT} s after start with a bad file ({key})")
-    output = log.read_text()
-    lines = [line for line in output.splitlines() if line.strip()]
-    assert proc.returncode == 2, f"exit status {proc.returncode}, output:\n{output}"
-    assert "Traceback" not in output
-    assert len(lines) == 1 and key in lines[0], output
+    assert_refused_in_one_line(tmp_path, "force_controller", bad, (), key)
 
 
 def test_sim_node_refuses_a_start_out_of_its_arms_reach_in_one_line(tmp_path):
     """A start the arm cannot reach (-p start_x:=5.0, beyond l1 + l2): exit status 2, one line naming it, no traceback."""
-    log = tmp_path / "sim_node.log"
-    with processes(start("sim_node", PD, "start_x:=5.0", log=log)) as (proc,):
+    assert_refused_in_one_line(tmp_path, "sim_node", PD, ("start_x:=5.0",), "start_x, start_y = (5.0, 0.0) m is out of the arm's reach")
+
+
+def assert_refused_in_one_line(tmp_path: Path, node: str, config: Path, params: tuple, words: str) -> None:
+    """Node `node` started with config and -p params exits with status 2 and one line holding words, no traceback."""
+    log = tmp_path / f"{node}.log"
+    with processes(start(node, config, *params, log=log)) as (proc,):
         try:
             proc.wait(timeout=TIMEOUT)
         except subprocess.TimeoutExpired:
-            raise AssertionError(f"sim_node still runs {TIMEOUT} s after start with an unreachable start")
+            raise AssertionError(f"{node} still runs {TIMEOUT} s after start with bad parameters ({words})")
     output = log.read_text()
     lines = [line for line in output.splitlines() if line.strip()]
     assert proc.returncode == 2, f"exit status {proc.returncode}, output:\n{output}"
     assert "Traceback" not in output
-    assert len(lines) == 1 and "start_x, start_y = (5.0, 0.0) m is out of the arm's reach" in lines[0], output
+    assert len(lines) == 1 and words in lines[0], output
 
 
 # --- descriptors --------------------------------------------------------------------------------
