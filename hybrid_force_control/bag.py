@@ -365,6 +365,8 @@ class BagWriter:
             self.path.mkdir(parents=True, exist_ok=False)
         except FileExistsError:
             raise BagExistsError(f"{self.path} exists already; refusing to overwrite it (choose a new bag path)") from None
+        except OSError as exc:
+            raise BagError(f"cannot create the bag {self.path}: {exc.strerror}") from None
         self.file_path = self.path / f"{self.path.name}_0.mcap"
         self.custom_data: dict[str, str] = {}
         self._topics: dict[str, _Topic] = {}

@@ -110,6 +110,15 @@ def test_hfc_rejects_a_bad_config_in_one_line(tmp_path):
     assert "pd_gain" in out.stderr and "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("mode", [["--offline"], []])  # the offline engine, and a graph run before it starts a process
+def test_hfc_refuses_a_bag_it_cannot_write_in_one_line(mode):
+    """A bag where no directory can be made (/proc refuses even root): exit status 2, one line, no traceback, nothing run."""
+    out = subprocess.run([sys.executable, "-m", "hybrid_force_control.cli", "run", str(CONFIG / "paper_pd.yaml"), *mode, "--bag", "/proc/hfc_bag",
+                          "--duration", "0.1"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip() == "hfc: cannot write the bag /proc/hfc_bag in /proc: No such file or directory", out.stderr
+
+
 CORE = ["arm", "params", "position", "force", "rbfln", "engine", "metrics", "mixer", "timebase", "pairing", "analysis", "lanes", "batch", "guard"]
 
 

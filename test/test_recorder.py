@@ -188,9 +188,13 @@ def test_recorder_process_runs_under_fifo_or_says_why_not(tmp_path: Path, params
         assert got == expected, log.read_text()
 
 
-def test_recorder_without_bag_path_exits_with_error(tmp_path: Path) -> None:
+@pytest.mark.parametrize("args, words", [
+    ((), "bag_path is required"),
+    (("--ros-args", "-p", "bag_path:=/proc/hfc_bag"), "cannot create the bag /proc/hfc_bag: No such file or directory"),  # /proc refuses even root
+])
+def test_recorder_without_a_bag_it_can_write_exits_with_error(tmp_path: Path, args: tuple, words: str) -> None:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hybrid_force_control.mcap_recorder_node"],
+        [sys.executable, "-m", "hybrid_force_control.mcap_recorder_node", *args],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -203,7 +207,7 @@ def test_recorder_without_bag_path_exits_with_error(tmp_path: Path) -> None:
             proc.kill()
             proc.wait()
     assert proc.returncode == 2  # a configuration error, as for every node
-    assert "bag_path is required" in out
+    assert words in out and "Traceback" not in out, out
 
 
 def test_recorder_in_process_with_executor(tmp_path: Path, context: Context, test_node: Node) -> None:
