@@ -3,10 +3,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Sequence
@@ -20,7 +18,7 @@ from hybrid_force_control.metrics import compute
 from hybrid_force_control import bagtools, play, replay, report, sweep
 from hybrid_force_control.composed import DEFAULT_EXECUTOR, EXECUTORS, run_composed
 from hybrid_force_control.graph import check_groups, run_graph
-from hybrid_force_control.params import ConfigError
+from hybrid_force_control.params import ConfigError, output_dir
 from sim_node.simulator import OutOfRange, PlantDiverged
 from hybrid_force_control.runbag import SCENARIO_FILE, signals_from_bag, step_topic_counts, write_run_bag
 
@@ -86,19 +84,6 @@ def ros_overrides(overrides: dict[str, dict]) -> dict[str, list[str]]:
     return {node: [f"{k}:={v!r}" if isinstance(v, str) else f"{k}:={json.dumps(v)}" for k, v in values.items()] for node, values in overrides.items()}
 
 
-def check_writable_parent(bag: Path) -> None:
-    """Create the directory the bag (and its .logs) go in, or raise ConfigError saying why it cannot be."""
-    parent = bag.parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f"cannot create {parent} for the bag {bag}: {exc.strerror}") from None
-    try:  # permission bits do not tell (root, read-only mounts, /proc): make a directory there
-        os.rmdir(tempfile.mkdtemp(prefix=f".{bag.name}.", dir=parent))
-    except OSError as exc:
-        raise ConfigError(f"cannot write the bag {bag} in {parent}: {exc.strerror}") from None
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     if args.offline and args.composed:
         raise ConfigError("--offline and --composed exclude each other")
@@ -121,7 +106,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         shutil.rmtree(bag)
         shutil.rmtree(bag.parent / f"{bag.name}.logs", ignore_errors=True)
     if bag is not None or not (args.offline or args.composed):  # a graph run always records
-        check_writable_parent(bag or default_bag(args.config))
+        output_dir((bag or default_bag(args.config)).parent, f"the bag {bag or 'of the run'}")
     if args.offline:
         m = scenario_metrics(scenario, label, progress=show_progress, bag=bag)
         if bag is not None:

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import tempfile
+from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
 T = TypeVar("T")
@@ -16,6 +19,19 @@ T = TypeVar("T")
 
 class ConfigError(ValueError):
     """A configuration value or key that the stack refuses, with the reason."""
+
+
+def output_dir(path: str | os.PathLike[str], what: str) -> Path:
+    """Directory `path` for a command's output (`what`, e.g. "the sweep's results"), created with
+    its parents and checked writable before any work; ConfigError saying why not. Permission bits
+    do not tell (root, read-only mounts, /proc), so a directory is made in it and removed."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        os.rmdir(tempfile.mkdtemp(prefix=".hfc_", dir=path))
+    except OSError as exc:
+        raise ConfigError(f"cannot write {what} in {path}: {exc.strerror}") from None
+    return path
 
 
 def param(

@@ -36,7 +36,7 @@ from hybrid_force_control.bag import BagError, BagReader
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.engine import Scenario
 from hybrid_force_control.metrics import SETTLING_BAND, TRACKING_FROM, Signals, compute
-from hybrid_force_control.params import ConfigError
+from hybrid_force_control.params import ConfigError, output_dir
 from hybrid_force_control.runbag import SCENARIO_FILE, read_topics, signals_from_bag
 
 FIGURES = (
@@ -319,8 +319,8 @@ def write_report(bags: list[Path], out: Path, config: Path | None = None, transi
 
     config is the scenario file for bags without their own scenario.yaml. Returns
     {label: metrics}, as in metrics.json. Raises ConfigError (no or a bad scenario, or one
-    that contradicts the recorded force law) or BagError (a missing or unreadable bag) before
-    anything is written.
+    that contradicts the recorded force law), BagError (a missing or unreadable bag) or, for an
+    out where nothing can be written, ConfigError before anything is written.
     """
     if not bags:
         raise ConfigError("no bag given")
@@ -329,8 +329,7 @@ def write_report(bags: list[Path], out: Path, config: Path | None = None, transi
     labels = unique_labels(bags, [law_label(s) for s in scenarios])
     runs = [load_run(b, s, lab) for b, s, lab in zip(bags, scenarios, labels)]
     metrics = {r.label: compute(r.signals) for r in runs}
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out, "the report")
     write_figures(runs, out, transient)
     (out / METRICS_MD).write_text(metrics_table(metrics, runs) + "\n")
     (out / METRICS_JSON).write_text(json.dumps(metrics, indent=2) + "\n")

@@ -36,7 +36,7 @@ import numpy as np
 from hybrid_force_control.batch import run_batch
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.engine import Scenario
-from hybrid_force_control.params import ConfigError, check_value
+from hybrid_force_control.params import ConfigError, check_value, output_dir
 
 DEFAULT_CONFIGS = ("config/paper_pd.yaml", "config/paper_rbfln_hji.yaml", "config/paper_rbfln_hji_adaptive.yaml")
 FACTORS = ("wall_stiffness", "mass_factor", "disturbance_amplitude", "friction_factor")
@@ -301,6 +301,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             check_ranges(base, ranges)
         except ConfigError as exc:
             raise ConfigError(f"the ranges give {config} a plant beyond its parameters' bounds: {exc}") from None
+    out = output_dir(args.out, "the sweep's results")  # before the runs, not after them
     workers = args.workers or os.cpu_count() or 1
     chunk = args.chunk or min(MAX_CHUNK, math.ceil(args.runs / workers))  # one batch per worker and controller
     bar = Bar(args.runs * len(bases), enabled=sys.stderr.isatty())
@@ -309,7 +310,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t0
     meta = {"configs": list(args.configs), "runs": args.runs, "seed": args.seed, "ranges": dataclasses.asdict(ranges),
             "scheduler": args.scheduler or f"local, {workers} processes", "chunk": chunk, "wall_s": wall}
-    files = write_outputs(results, Path(args.out), meta)
+    files = write_outputs(results, out, meta)
     print(format_summary(summary(results)))
     print(f"\n{sum(len(r) for r in results.values())} runs in {wall:.1f} s ({meta['scheduler']}); wrote {', '.join(str(f) for f in files)}")
     return 0

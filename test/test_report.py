@@ -127,16 +127,18 @@ def bag_without_scenario(bags, tmp_path) -> Path:
     ("no scenario", [SCENARIO_FILE, "--config"]),
     ("no bag", ["no such bag"]),
     ("wrong force law", ["pd/paper", "rbfln_hji/paper"]),
+    ("out not writable", ["cannot write the report in /proc/hfc_report: No such file or directory"]),  # /proc refuses even root
 ])
-def test_a_bag_that_cannot_be_reported_fails_in_one_line(bag_without_scenario, tmp_path, capsys, case, words):
+def test_a_bag_that_cannot_be_reported_fails_in_one_line(bags, bag_without_scenario, tmp_path, capsys, case, words):
     """Exit status 2, one line on stderr that says why, nothing on stdout and no output directory."""
     out = tmp_path / "out"
     argv = {
         "no scenario": [str(bag_without_scenario)],
         "no bag": [str(tmp_path / "missing")],
         "wrong force law": [str(bag_without_scenario), "--config", str(CONFIG / "paper_rbfln_hji.yaml")],
+        "out not writable": [str(bags["paper_pd"]), "--out", "/proc/hfc_report"],
     }[case]
-    assert run_report(argv + ["--out", str(out)]) == 2
+    assert run_report(["--out", str(out)] + argv) == 2
     captured = capsys.readouterr()
     assert captured.out == "" and len(captured.err.strip().splitlines()) == 1
     assert all(w in captured.err for w in words) and "Traceback" not in captured.err

@@ -86,6 +86,12 @@ def test_bad_arguments_are_refused_with_a_reason(tmp_path, args, message):
     assert not (tmp_path / "x").exists()
 
 
+def test_an_output_directory_it_cannot_write_is_refused_before_any_run():
+    """--out where no directory can be made (/proc refuses even root): one line at once, not a traceback after the runs."""
+    proc = subprocess.run([HFC, "sweep", "--runs", "2", "--out", "/proc/hfc_sweep"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and proc.stderr.strip() == "hfc: cannot write the sweep's results in /proc/hfc_sweep: No such file or directory", proc.stderr
+
+
 @pytest.fixture
 def dask_cluster(tmp_path):
     """A real Dask scheduler and one worker, separate processes on loopback; stopped afterwards."""
