@@ -68,7 +68,14 @@ def rcl_scalar(text: str) -> Any:
 
 class RclLoader(yaml.SafeLoader):
     """PyYAML's safe loader with rcl's typing of unquoted scalars (rcl_scalar): a file or a -p value
-    means here what it means to a node. Quoted scalars stay strings, as in rcl."""
+    means here what it means to a node. Quoted scalars stay strings, as in rcl, and so does every
+    key: a name to rcl, whatever it looks like (`on:` is the key 'on', not True)."""
+
+    def construct_mapping(self, node, deep=False):
+        for key, _ in node.value:
+            if isinstance(key, yaml.ScalarNode):
+                key.tag = "tag:yaml.org,2002:str"
+        return super().construct_mapping(node, deep)
 
 
 RclLoader.yaml_implicit_resolvers = {k: [(tag, rx) for tag, rx in v if tag == "tag:yaml.org,2002:null"]

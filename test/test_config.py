@@ -128,6 +128,13 @@ def test_out_of_range_value_is_refused(write, node, key, value):
     assert_refused(write(block(node, key, value)), key)
 
 
+@pytest.mark.parametrize("key", ["on", "y", "1e5"])
+def test_a_key_is_a_name_whatever_it_looks_like(write, key):
+    """rcl reads every key as a name: `on:` is the unknown parameter 'on', not the bool True."""
+    with pytest.raises(ConfigError, match=rf"unknown parameter\(s\) for sim_node: {re.escape(key)}$"):
+        load_scenario(write(block("sim_node", key, "1.0")))
+
+
 @pytest.mark.parametrize("duration", ["0.0", "0.0004"])  # below one step of dt = 1 ms
 def test_a_run_shorter_than_one_step_is_refused(write, duration):
     """A duration that holds no step is refused naming it (it ended in an IndexError of the metrics)."""
