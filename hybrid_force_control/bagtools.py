@@ -13,7 +13,11 @@ from hybrid_force_control.bag import BagError, BagReader, recover
 
 
 def cmd_bag_recover(args: argparse.Namespace) -> int:
-    """Recover args.bag into args.out; print the messages kept per topic. 0 on success, 1 if nothing could be kept."""
+    """Recover args.bag into args.out; print the messages kept per topic.
+
+    0 on success; 2 when the bag cannot be recovered (not a bag, nothing complete in it, or --out
+    exists already), the status every hfc subcommand gives input it refuses.
+    """
     try:
         out = recover(args.bag, args.out)
         with BagReader(out) as reader:
@@ -21,7 +25,7 @@ def cmd_bag_recover(args: argparse.Namespace) -> int:
             custom = reader.metadata.get("custom_data") or {}
     except BagError as exc:
         print(f"hfc bag-recover: {exc}", file=sys.stderr)
-        return 1
+        return 2
     total = sum(t.message_count for t in topics)
     print(
         f"recovered {total} messages on {len(topics)} topics into {out} "

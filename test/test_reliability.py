@@ -915,11 +915,14 @@ def test_sigkilled_recorder_leaves_a_bag_that_recovers_to_a_prefix(tmp_path, cap
     args = parser.parse_args(["bag-recover", str(bag), "--out", str(tmp_path / "via_cli")])
     assert args.func(args) == 0
     assert f"{KILL_TOPIC}: {n}" in capsys.readouterr().out
-    assert args.func(args) == 1  # the output exists now: refused, not overwritten
+    assert args.func(args) == 2  # the output exists now: refused, not overwritten
     assert "exists already" in capsys.readouterr().err
     run = subprocess.run([sys.executable, "-m", "hybrid_force_control.bagtools", "bag-recover", str(file), "--out", str(tmp_path / "via_module")], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stderr
     assert f"recovered {n} messages on 1 topics" in run.stdout
+    refused = subprocess.run([sys.executable, "-m", "hybrid_force_control.bagtools", "bag-recover", str(tmp_path / "no_such_bag")], capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2  # input refused, as every hfc subcommand refuses it
+    assert refused.stderr.count("\n") == 1 and "no such bag" in refused.stderr
     # An rclpy-free decoder reads the recovered bag too.
     from mcap_ros2.decoder import DecoderFactory
 
