@@ -255,27 +255,32 @@ def run_graph(
                                    + (", which ends with where its threads were" if code == -signal.SIGKILL else ""))
         elif code and "sim_node" not in names:
             result.warnings.append(f"{label} exited with status {code}; see {log}")
-    result.warnings += recorder_losses(graph.log_of("mcap_recorder"))
+    result.warnings += recorder_warnings(graph.log_of("mcap_recorder"))
     if result.returncodes.get("sim_node") != 0:
         log = graph.log_of("sim_node")
         raise ConfigError(f"sim_node exited with status {result.returncodes.get('sim_node')}{last_error(log)}; see {log}")
     return result
 
 
-def recorder_losses(log: Path) -> list[str]:
-    """A warning naming the messages the recorder's log says the middleware lost, or none: such a
-    message was dropped from its publisher's history before the recorder took it, so the bag
-    lacks it."""
-    from hybrid_force_control.mcap_recorder_node import losses_in_log
+def recorder_warnings(log: Path) -> list[str]:
+    """Warnings of what the recorder's log says the bag lacks: the messages the middleware lost
+    (dropped from their publisher's history before the recorder took them), and the recorder's
+    stalls, after which some messages may have been lost without a report."""
+    from hybrid_force_control.mcap_recorder_node import STALL_S, losses_in_log, stalls_in_log
 
     try:
-        lost = losses_in_log(log.read_text(errors="replace"))
+        text = log.read_text(errors="replace")
     except OSError:
         return []
-    if not lost:
-        return []
-    topics = ", ".join(f"{topic} {n}" for topic, n in lost.items())
-    return [f"the bag lacks {sum(lost.values())} messages that the middleware lost before the recorder took them ({topics}); see {log}"]
+    warnings = []
+    lost, stalls = losses_in_log(text), stalls_in_log(text)
+    if lost:
+        topics = ", ".join(f"{topic} {n}" for topic, n in lost.items())
+        warnings.append(f"the bag lacks {sum(lost.values())} messages that the middleware lost before the recorder took them ({topics}); see {log}")
+    if stalls:
+        warnings.append(f"the recorder's process stalled {stalls[0]} time(s) for over {STALL_S:g} s, the longest for {stalls[1]:.1f} s: after such a "
+                        f"stall the middleware may deliver a publisher's messages to it no more, unreported (README \"Recording\"); see {log}")
+    return warnings
 
 
 def last_error(log: Path) -> str:

@@ -59,6 +59,10 @@ BATCH_S = 0.01  # s between a wake-up and the take of everything queued
 DRAIN_QUIET_S = 0.2  # s without a message that ends the drain after a stop signal
 DRAIN_LIMIT_S = 5.0  # s, the longest the drain may take
 LOST = "lost by the middleware"  # summary()'s words for the messages the middleware reported lost
+# A wake-up whose wall time exceeds its CPU time by more than this is a stall of the process (not
+# scheduled, stopped, swapped out): longer than the publishers' history of 1000 lasts at 1000 steps/s.
+STALL_S = 1.0
+STALLED = "recorder stalled"  # summary()'s words for the stalls
 NO_INFO: dict[str, Any] = {}  # the message info of a message that did not come through the middleware
 
 
@@ -91,6 +95,7 @@ class McapRecorder(Node):
         self.only_topics = frozenset(topics)
         self.writer = BagWriter(bag_path, chunked=config.storage_preset_profile != "fastwrite")
         self.lost: dict[str, int] = {}  # messages the middleware reported lost, per topic
+        self.stalls: list[float] = []  # s, each stall of the process (note_wakeup)
         self._recorded: dict[str, Subscription] = {}
         self._matched: dict[str, int] = {}  # publishers each recorded topic's subscription has matched, as last logged
         self._ignored: set[str] = set()  # topics already warned about
@@ -176,24 +181,42 @@ class McapRecorder(Node):
     def _on_lost(self, topic: str, event: QoSMessageLostInfo) -> None:
         self.lost[topic] = self.lost.get(topic, 0) + event.total_count_change
 
+    def note_wakeup(self, wall_s: float, cpu_s: float) -> None:
+        """Count a stall: one wake-up of main()'s loop that took wall_s of wall time and cpu_s of
+        its thread's CPU time, where the difference exceeds STALL_S. After a stall of 2-4 s Fast
+        DDS 2.14.5 at times delivered no more messages of one publishing process's topics to the
+        recorder, and reported no loss (README "Recording"), so a stall is a warning."""
+        stalled = wall_s - cpu_s
+        if stalled > STALL_S:
+            self.stalls.append(stalled)
+            self.get_logger().warn(f"{STALLED}: the process was not run for {stalled:.1f} s; the bag may lack messages from here on")
+
     def close(self) -> dict[str, int]:
         """Finalize the bag (idempotent) and return the messages written per topic."""
         self.writer.close()
         return self.writer.counts
 
     def summary(self) -> list[str]:
-        """Log lines: the bag, per-topic counts and any messages the middleware lost."""
+        """Log lines: the bag, per-topic counts, any messages the middleware lost, and the stalls."""
         counts = self.writer.counts
         lines = [f"bag {self.writer.path}: {sum(counts.values())} messages on {len(counts)} topics"]
         for name, count in counts.items():
             lost = self.lost.get(name, 0)
             lines.append(f"  {name}: {count}" + (f" ({lost} {LOST})" if lost else ""))
+        if self.stalls:
+            lines.append(f"{STALLED} {len(self.stalls)} time(s), the longest for {max(self.stalls):.1f} s")
         return lines
 
 
 def losses_in_log(text: str) -> dict[str, int]:
     """{topic: messages lost} from the summary() lines in a recorder's log text."""
     return {m[1]: int(m[2]) for m in re.finditer(rf"\s(/\S*): \d+ \((\d+) {LOST}\)$", text, re.MULTILINE)}
+
+
+def stalls_in_log(text: str) -> tuple[int, float] | None:
+    """(stalls, the longest in s) from the summary() lines in a recorder's log text, or None."""
+    m = re.search(rf"\]: {STALLED} (\d+) time\(s\), the longest for ([\d.]+) s$", text, re.MULTILINE)
+    return (int(m[1]), float(m[2])) if m else None
 
 
 def take_batch(executor, node: Node) -> None:
@@ -219,8 +242,11 @@ def main(args: list[str] | None = None) -> int:
         take_priority(node, node.thread_priority, "recorder")  # the process's scheduler; in a composed process the loop nodes set it
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        wall, cpu = time.monotonic(), time.thread_time()
         while not stop.is_set():
             take_batch(executor, node)
+            wall_before, cpu_before, wall, cpu = wall, cpu, time.monotonic(), time.thread_time()
+            node.note_wakeup(wall - wall_before, cpu - cpu_before)
         deadline = time.monotonic() + DRAIN_LIMIT_S
         while time.monotonic() - node.last_message_at < DRAIN_QUIET_S and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.02)
@@ -231,7 +257,7 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.close()
-            log = logger.warn if any(node.lost.values()) else logger.info
+            log = logger.warn if any(node.lost.values()) or node.stalls else logger.info
             for line in node.summary():
                 log(line)
             node.destroy_node()

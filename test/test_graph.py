@@ -254,10 +254,10 @@ LOSS_RUN_S = 8.0  # s of sim time: a run still going when the recorder resumes
 def test_a_run_whose_recorder_fell_behind_says_what_the_bag_lacks(tmp_path):
     """A recorder held still (SIGSTOP) for longer than the publishers' history lasts: the loop
     runs on (or stalls and publishes a state again) and hfc run exits 1, naming how many messages of each topic that makes a step the
-    bag holds. Where the middleware reported the messages it dropped, hfc names those too, and
-    they are the ones the bag lacks: recorded + lost = published, topic by topic. (After such a
-    stall, some of the recorder's subscriptions may never receive again, with no report: README
-    "Recording".)"""
+    bag holds. It names the recorder's stall, after which the middleware may deliver no more of
+    some publishers' messages to the recorder, with no report (README "Recording"). Where the
+    middleware reported the messages it dropped, hfc names those too, and they are the ones the
+    bag lacks: recorded + lost = published, topic by topic."""
     bag, logs = tmp_path / "behind", tmp_path / "behind.logs"
     proc = subprocess.Popen([*HFC, "run", str(PAPER["pd"]), "--bag", str(bag), "--duration", str(LOSS_RUN_S)],
                             env=ros_environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -281,6 +281,8 @@ def test_a_run_whose_recorder_fell_behind_says_what_the_bag_lacks(tmp_path):
     holds = re.search(rf"hfc: the bag holds \d+ complete steps, expected {steps} \(messages in it: ([^)]*)\)", stderr)
     assert holds, stderr
     assert dict(item.rsplit(" ", 1) for item in holds[1].split(", ")) == {t: str(recorded.get(t, 0)) for t in (m.TOPIC_WRENCH, m.TOPIC_EE_POSE, m.TOPIC_COMMAND)}
+    stalled = re.search(r"hfc: warning: the recorder's process stalled 1 time\(s\) for over 1 s, the longest for ([\d.]+) s: ", stderr)
+    assert stalled and RECORDER_STOPPED_S - 0.1 <= float(stalled[1]) < RECORDER_STOPPED_S + 1.0, stderr
     warning = re.search(r"hfc: warning: the bag lacks (\d+) messages that the middleware lost before the recorder took them \(([^)]*)\)", stderr)
     log = (logs / "mcap_recorder.log").read_text()
     assert (warning is not None) == ("lost by the middleware" in log), stderr
