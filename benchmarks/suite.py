@@ -50,7 +50,7 @@ import numpy as np
 
 from hybrid_force_control import messages as m
 from hybrid_force_control.config import load_scenario
-from hybrid_force_control.graph import check_groups, last_error
+from hybrid_force_control.graph import NODES, check_groups, last_error
 from hybrid_force_control.timebase import PacingParams, deadline_misses
 
 import callbacks  # benchmarks/callbacks.py, flood.py and instructions.py: this script's directory is on the path
@@ -64,7 +64,6 @@ README = ROOT / "README.md"
 BLOCK = re.compile(r"(<!-- benchmark: make bench -->\n)(.*?)(<!-- end benchmark -->)", re.S)
 PAPER = ROOT / "config" / "paper_rbfln_hji.yaml"
 PD = ROOT / "config" / "paper_pd.yaml"
-NODES = ("sim_node", "position_controller", "force_controller", "torque_mixer", "mcap_recorder")
 # --group layouts measured beside the one of a process per node, each against the floor with the
 # same roles in the sim's process (floor.py --with-sim).
 GROUPS = {"sim_node,torque_mixer": ("mixer",), "sim_node,torque_mixer,position_controller": ("mixer", "position")}
