@@ -48,8 +48,9 @@ def write_run_bag(run: Run, scenario: Scenario, path: str | Path) -> Path:
 def read_topics(path: str | Path, topics: list[str]) -> dict[str, list]:
     """{topic: decoded messages in log-time order} for the given topics, in one pass."""
     out: dict[str, list] = {t: [] for t in topics}
-    for rec in BagReader(path).messages(topics=topics):
-        out[rec.topic].append(decode(rec))
+    with BagReader(path) as reader:
+        for rec in reader.messages(topics=topics):
+            out[rec.topic].append(decode(rec))
     return out
 
 
@@ -58,7 +59,8 @@ STEP_TOPICS = (m.TOPIC_WRENCH, m.TOPIC_EE_POSE, m.TOPIC_COMMAND)  # a step is co
 
 def step_topic_counts(path: str | Path) -> dict[str, int]:
     """{topic: messages in the bag} for STEP_TOPICS, from the bag's summary."""
-    counts = {t.name: t.message_count for t in BagReader(path).topics()}
+    with BagReader(path) as reader:
+        counts = {t.name: t.message_count for t in reader.topics()}
     return {topic: counts.get(topic, 0) for topic in STEP_TOPICS}
 
 
