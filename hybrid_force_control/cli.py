@@ -100,13 +100,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     label = Path(args.config).stem
     show_progress = not args.json and sys.stderr.isatty()
     bag = Path(args.bag) if args.bag else None
+    if bag is None and not (args.offline or args.composed):  # a graph run always records
+        bag = default_bag(args.config)
     if bag is not None and bag.exists():
         if not args.overwrite:
             raise ConfigError(f"bag {bag} already exists (pass --overwrite to replace it)")
         shutil.rmtree(bag)
         shutil.rmtree(bag.parent / f"{bag.name}.logs", ignore_errors=True)
-    if bag is not None or not (args.offline or args.composed):  # a graph run always records
-        output_dir((bag or default_bag(args.config)).parent, f"the bag {bag or 'of the run'}")
+    if bag is not None:
+        output_dir(bag.parent, f"the bag {bag}")
     if args.offline:
         m = scenario_metrics(scenario, label, progress=show_progress, bag=bag)
         if bag is not None:
@@ -125,7 +127,6 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"hfc: the sim completed {result.steps} steps, expected {scenario.sim.steps}", file=sys.stderr)
             return 1
     else:
-        bag = bag or default_bag(args.config)
         bar = Progress(label, scenario.sim.duration) if show_progress else None
         show = (lambda t: bar.at(t)) if bar else None
         if args.composed:
