@@ -285,22 +285,21 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    ranges = Ranges(**{name: getattr(args, name) for name in FACTORS})
+    if args.duration is not None and not args.duration > 0.0:
+        raise ConfigError("--duration must be positive")
     bases = {}
     for config in args.configs:
         s = load_scenario(config)
         if args.duration is not None:
-            if not args.duration > 0.0:
-                raise ConfigError("--duration must be positive")
             s = dataclasses.replace(s, sim=dataclasses.replace(s.sim, duration=args.duration))
             if s.sim.steps < 1:
                 raise ConfigError(f"--duration {args.duration} s holds no step of dt = {s.sim.dt} s")
-        bases[Path(config).stem] = s
-    ranges = Ranges(**{name: getattr(args, name) for name in FACTORS})
-    for config, base in zip(args.configs, bases.values()):
         try:
-            check_ranges(base, ranges)
+            check_ranges(s, ranges)
         except ConfigError as exc:
             raise ConfigError(f"the ranges give {config} a plant beyond its parameters' bounds: {exc}") from None
+        bases[Path(config).stem] = s
     out = output_dir(args.out, "the sweep's results")  # before the runs, not after them
     workers = args.workers or os.cpu_count() or 1
     chunk = args.chunk or min(MAX_CHUNK, math.ceil(args.runs / workers))  # one batch per worker and controller
