@@ -181,15 +181,14 @@ class McapRecorder(Node):
     def _on_lost(self, topic: str, event: QoSMessageLostInfo) -> None:
         self.lost[topic] = self.lost.get(topic, 0) + event.total_count_change
 
-    def note_wakeup(self, wall_s: float, cpu_s: float) -> None:
-        """Count a stall: one wake-up of main()'s loop that took wall_s of wall time and cpu_s of
-        its thread's CPU time, where the difference exceeds STALL_S. After a stall of 2-4 s Fast
-        DDS 2.14.5 at times delivered no more messages of one publishing process's topics to the
-        recorder, and reported no loss (README "Recording"), so a stall is a warning."""
-        stalled = wall_s - cpu_s
-        if stalled > STALL_S:
-            self.stalls.append(stalled)
-            self.get_logger().warn(f"{STALLED}: the process was not run for {stalled:.1f} s; the bag may lack messages from here on")
+    def note_wakeup(self, stalled_s: float) -> None:
+        """Count a stall: one wake-up of main()'s loop whose wall time exceeded its thread's CPU
+        time by stalled_s, when that is more than STALL_S. After a stall of 2-4 s Fast DDS 2.14.5
+        at times delivered no more messages of one publishing process's topics to the recorder,
+        and reported no loss (README "Recording"), so a stall is a warning."""
+        if stalled_s > STALL_S:
+            self.stalls.append(stalled_s)
+            self.get_logger().warn(f"{STALLED}: the process was not run for {stalled_s:.1f} s; the bag may lack messages from here on")
 
     def close(self) -> dict[str, int]:
         """Finalize the bag (idempotent) and return the messages written per topic."""
@@ -242,11 +241,11 @@ def main(args: list[str] | None = None) -> int:
         take_priority(node, node.thread_priority, "recorder")  # the process's scheduler; in a composed process the loop nodes set it
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        wall, cpu = time.monotonic(), time.thread_time()
+        off_cpu = time.monotonic() - time.thread_time()  # grows by the time the loop's thread does not run
         while not stop.is_set():
             take_batch(executor, node)
-            wall_before, cpu_before, wall, cpu = wall, cpu, time.monotonic(), time.thread_time()
-            node.note_wakeup(wall - wall_before, cpu - cpu_before)
+            before, off_cpu = off_cpu, time.monotonic() - time.thread_time()
+            node.note_wakeup(off_cpu - before)
         deadline = time.monotonic() + DRAIN_LIMIT_S
         while time.monotonic() - node.last_message_at < DRAIN_QUIET_S and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.02)
