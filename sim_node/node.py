@@ -60,6 +60,8 @@ WATCHDOG = "watchdog"
 WATCH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)  # the newest torque only
 ACK_TIMEOUT_S = 10.0  # s, for the subscribers to acknowledge the last states before the sim exits
 ACK_POLL_S = 0.01  # s, how often the sim checks for those acknowledgements
+ACKED = "every subscriber has acknowledged the last messages"  # the log line once they have
+NOT_ACKED = "not every subscriber acknowledged the last messages"  # ... and once the sim gives up waiting
 
 
 class SimNode(Node):
@@ -287,23 +289,27 @@ class SimNode(Node):
             )
         self.diag.values.update(steps=str(self.sim.k), resent=str(self.resent), safe_steps=str(self.safe_steps))
         self.diag.publish()
-        if self.node_params.stop_at_end:
-            # Exiting drops whatever DDS has not delivered yet: let every reader (the recorder's
-            # too, which may lag behind a fast graph) acknowledge the last states first. Polled
-            # from a timer, so that readers in this process (composed mode) keep being served.
-            deadline = time.monotonic() + ACK_TIMEOUT_S
+        # Exiting drops whatever DDS has not delivered yet: let every reader (the recorder's too,
+        # which may lag behind a fast graph) acknowledge the last states first. Polled from a
+        # timer, so that readers in this process (composed mode) keep being served. A sim that
+        # stays up (stop_at_end false) logs the same outcome, for whoever stops the recorder: a
+        # reader that missed a sample of a low-rate topic such as /clock gets it again only at the
+        # writer's next heartbeat (Fast DDS: every 3 s), and holds the samples after it until then.
+        deadline = time.monotonic() + ACK_TIMEOUT_S
 
-            def exit_when_acked() -> None:
-                pending = [pub.topic_name for pub in self.pubs.values() if not pub.wait_for_all_acked(Duration(seconds=0))]
-                if pending and time.monotonic() < deadline:
-                    return
-                if pending:
-                    log.warn(f"not every subscriber acknowledged the last messages within {ACK_TIMEOUT_S} s: {', '.join(pending)}")
-                self.ack_timer.cancel()
-                if not self.done.done():
-                    self.done.set_result(0)
+        def when_acked() -> None:
+            pending = [pub.topic_name for pub in self.pubs.values() if not pub.wait_for_all_acked(Duration(seconds=0))]
+            if pending and time.monotonic() < deadline:
+                return
+            if pending:
+                log.warn(f"{NOT_ACKED} within {ACK_TIMEOUT_S} s: {', '.join(pending)}")
+            else:
+                log.info(ACKED)
+            self.ack_timer.cancel()
+            if self.node_params.stop_at_end and not self.done.done():
+                self.done.set_result(0)
 
-            self.ack_timer = self.create_timer(ACK_POLL_S, exit_when_acked, clock=self.steady)
+        self.ack_timer = self.create_timer(ACK_POLL_S, when_acked, clock=self.steady)
 
 
 def main(args=None) -> int:

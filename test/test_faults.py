@@ -38,6 +38,7 @@ from hybrid_force_control.graph import executable, ros_environment
 from hybrid_force_control.mixer import Mixer
 from hybrid_force_control.runbag import write_run_bag
 from rosutil import CONFIG, Probe, probe
+from sim_node.node import ACKED, NOT_ACKED
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
 
@@ -233,9 +234,12 @@ EXACT_MIXER = ("partner_timeout:=60.0",)  # and the mixer waits for a late contr
 
 
 def end_recorded_run(view: GraphView, nodes: Nodes, steps: int) -> None:
-    """Wait for the sim's last step, give the recorder RECORDER_GRACE_S, stop it, then the sim."""
+    """Wait for the sim's last step and for every reader to acknowledge its last messages, give the recorder RECORDER_GRACE_S, stop it, then the sim."""
     done = f"run complete: {steps} steps"
     view.wait(lambda: done in nodes.log("sim_node"), STEP_TIMEOUT, "the run to complete")
+    # A reader that missed a /clock sample holds the later ones until the writer's next heartbeat (3 s):
+    # a fixed grace after the last step lost the tail of /clock from the bag once in about 2000 runs.
+    view.wait(lambda: ACKED in nodes.log("sim_node") or NOT_ACKED in nodes.log("sim_node"), STEP_TIMEOUT, "the readers' acknowledgements")
     view.spin_for(RECORDER_GRACE_S)
     assert nodes.stop("mcap_recorder") == 0
     nodes.stop("sim_node")
