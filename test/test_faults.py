@@ -238,7 +238,7 @@ def end_recorded_run(view: GraphView, nodes: Nodes, steps: int) -> None:
     done = f"run complete: {steps} steps"
     view.wait(lambda: done in nodes.log("sim_node"), STEP_TIMEOUT, "the run to complete")
     # A reader that missed a /clock sample holds the later ones until the writer's next heartbeat (3 s):
-    # a fixed grace after the last step lost the tail of /clock from the bag once in about 2000 runs.
+    # a fixed grace after the last step is the likely cause of a bag that once lacked the tail of /clock.
     view.wait(lambda: ACKED in nodes.log("sim_node") or NOT_ACKED in nodes.log("sim_node"), STEP_TIMEOUT, "the readers' acknowledgements")
     view.spin_for(RECORDER_GRACE_S)
     assert nodes.stop("mcap_recorder") == 0
