@@ -36,6 +36,7 @@ from hybrid_force_control.diagnostics import TOPIC_DIAGNOSTICS
 from hybrid_force_control.engine import run as run_offline
 from hybrid_force_control.graph import executable, ros_environment
 from hybrid_force_control.mixer import Mixer
+from hybrid_force_control.ros_params import take_waiting
 from hybrid_force_control.runbag import write_run_bag
 from rosutil import CONFIG, Probe, probe
 from sim_node.node import ACKED, NOT_ACKED
@@ -155,6 +156,10 @@ class GraphView:
     def spin(self, timeout: float) -> None:
         raise NotImplementedError
 
+    def describe(self) -> str:
+        """What the view knows of its own subscriptions, for a failure message."""
+        return ""
+
     def wait(self, done: Callable[[], bool], timeout: float, what: str) -> None:
         """Until done(); fail naming `what` after timeout s, or as soon as a node exits unasked."""
         end = time.monotonic() + timeout
@@ -162,7 +167,7 @@ class GraphView:
         while not done():
             exited = [name for n in self.nodes for name in n.exited()]
             assert not exited, f"{', '.join(exited)} exited while waiting for {what}; logs in {logs}"
-            assert time.monotonic() < end, f"timed out after {timeout} s waiting for {what} (sim time {self.t_ns / 1e9} s); logs in {logs}"
+            assert time.monotonic() < end, f"timed out after {timeout} s waiting for {what} (sim time {self.t_ns / 1e9} s{self.describe()}); logs in {logs}"
             self.spin(0.02)
 
     def spin_for(self, seconds: float) -> None:
@@ -181,11 +186,13 @@ class ProbeView(GraphView):
         super().__init__(*nodes)
         self.p = p
         # the newest /clock only: a probe that works off a queue of them lags seconds of sim time behind the sim
-        p.node.create_subscription(Clock, m.TOPIC_CLOCK, self._clock, m.NEWEST_QOS)
+        self.clock_sub = p.node.create_subscription(Clock, m.TOPIC_CLOCK, self._clock, m.NEWEST_QOS)
         p.node.create_subscription(DiagnosticArray, TOPIC_DIAGNOSTICS, self._diagnostics, 100)
+        self.clocks = 0  # /clock messages received
 
     def _clock(self, msg: Clock) -> None:
         self.t_ns = msg.clock.sec * 10**9 + msg.clock.nanosec
+        self.clocks += 1
 
     def _diagnostics(self, msg: DiagnosticArray) -> None:
         for s in msg.status:
@@ -193,6 +200,10 @@ class ProbeView(GraphView):
 
     def spin(self, timeout: float) -> None:
         self.p.executor.spin_once(timeout_sec=timeout)
+        take_waiting(self.p.node)  # a message the executor was not woken for, as the nodes take it (ros_params.take_waiting)
+
+    def describe(self) -> str:
+        return f"; the probe's /clock reader matched {self.clock_sub.get_publisher_count()} publisher(s) and received {self.clocks} message(s)"
 
 
 # --- bags and the offline reference -------------------------------------------------------------
