@@ -294,8 +294,7 @@ class SimNode(Node):
         # timer, so that readers in this process (composed mode) keep being served. A sim that
         # stays up (stop_at_end false) logs the same outcome, for whoever stops the recorder: a
         # reader that missed a sample of a low-rate topic such as /clock gets it again only at the
-        # writer's next heartbeat (every 0.1 s with graph.WRITER_PROFILE, 3 s by Fast DDS's
-        # default), and holds the samples after it until then.
+        # writer's next heartbeat (Fast DDS: every 3 s), and holds the samples after it until then.
         deadline = time.monotonic() + ACK_TIMEOUT_S
 
         def when_acked() -> None:

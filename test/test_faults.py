@@ -248,9 +248,8 @@ def end_recorded_run(view: GraphView, nodes: Nodes, steps: int) -> None:
     """Wait for the sim's last step and for every reader to acknowledge its last messages, give the recorder RECORDER_GRACE_S, stop it, then the sim."""
     done = f"run complete: {steps} steps"
     view.wait(lambda: done in nodes.log("sim_node"), STEP_TIMEOUT, "the run to complete")
-    # A reader that missed a /clock sample holds the later ones until the writer's next heartbeat (0.1 s
-    # with graph.WRITER_PROFILE, 3 s by default): a fixed grace after the last step, under the default,
-    # is the likely cause of a bag that once lacked the tail of /clock.
+    # A reader that missed a /clock sample holds the later ones until the writer's next heartbeat (3 s):
+    # a fixed grace after the last step is the likely cause of a bag that once lacked the tail of /clock.
     view.wait(lambda: ACKED in nodes.log("sim_node") or NOT_ACKED in nodes.log("sim_node"), STEP_TIMEOUT, "the readers' acknowledgements")
     view.spin_for(RECORDER_GRACE_S)
     assert nodes.stop("mcap_recorder") == 0
