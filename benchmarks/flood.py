@@ -31,10 +31,8 @@ def publish(rate: float, count: int, start: float, first_stamp: int) -> dict:
     import rclpy
     from sensor_msgs.msg import JointState
 
-    from hybrid_force_control.graph import use_writer_profile
     from hybrid_force_control.messages import OUTPUT_QOS, joint_state
 
-    use_writer_profile()  # the stack's Fast DDS profile (README "`ros2 run` and the nodes")
     rclpy.init()
     try:
         node = rclpy.create_node(f"flood_{first_stamp}")

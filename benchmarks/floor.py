@@ -171,7 +171,6 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool, composed: 
 
     from hybrid_force_control import intraprocess
     from hybrid_force_control import messages as m
-    from hybrid_force_control.graph import use_writer_profile
     from hybrid_force_control.timebase import PacingParams, take_priority
 
     # The processes without the sim run until run() stops them with SIGTERM. As the stack's nodes
@@ -180,7 +179,6 @@ def spin(roles: list[str], executor: str, steps: int, recorder: bool, composed: 
     # middleware's shared-memory segment in /dev/shm. The sim's process ends by itself.
     context = rclpy.Context()
     own_end = "sim" in roles
-    use_writer_profile()  # the stack's Fast DDS profile (README "`ros2 run` and the nodes")
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.ALL if own_end else SignalHandlerOptions.NO)
     stop, stopped = threading.Event(), Future()
     previous = {} if own_end else {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
