@@ -47,7 +47,6 @@ from std_srvs.srv import SetBool, Trigger
 
 from hybrid_force_control.bag import SERIALIZATION_FORMAT, BagError, BagReader, BagRecord, message_class
 from hybrid_force_control.config import PlayerConfig
-from hybrid_force_control.graph import use_writer_profile
 from hybrid_force_control.messages import TOPIC_CLOCK, to_time
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import NodeParameters, dump_stacks_on_signal
@@ -387,7 +386,6 @@ def main(args: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     dump_stacks_on_signal()
-    use_writer_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     status = 0

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Callable
 
 from hybrid_force_control import intraprocess
-from hybrid_force_control.graph import LOOP_NODES, mode_environment, node_arguments, run_overrides, use_writer_profile
+from hybrid_force_control.graph import LOOP_NODES, mode_environment, node_arguments, run_overrides
 from hybrid_force_control.messages import INTRAPROCESS_TOPICS
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import take_waiting
@@ -217,7 +217,6 @@ def run_composed(
     environment = {**({"ROS_LOG_DIR": str(logs)} if logs is not None else {}), **mode_environment(mode)}
     saved_environment = {k: os.environ.get(k) for k in environment}
     os.environ.update(environment)
-    use_writer_profile()
     context = rclpy.Context()
     started = time.monotonic()
     try:

@@ -16,7 +16,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, MutableMapping, Sequence
+from typing import Callable, Sequence
 
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.timebase import REALTIME_ENVIRONMENT
@@ -30,27 +30,11 @@ STACKS_SIGNAL = signal.SIGUSR1  # a node writes every thread's Python stack to i
 STACKS_WAIT_S = 1.0  # s from STACKS_SIGNAL to SIGKILL
 
 
-# Fast DDS's reliable writers send a heartbeat every 3 s by default, which readers answer with their
-# acknowledgement and a request for the samples they missed: until the next one, a reader that
-# missed a sample holds back the samples after it, and a writer does not learn that its last samples
-# arrived (the sim waits for that before it exits, which took 2.2-2.5 s after a 1 s run). The
-# profile makes it 0.1 s for every writer of a process that starts Fast DDS after
-# use_writer_profile(), unless the user names a profiles file of their own in PROFILES_VARIABLE.
-PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
-WRITER_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
-
-
-def use_writer_profile(env: MutableMapping[str, str] = os.environ) -> None:
-    """Name WRITER_PROFILE for Fast DDS in env (this process's environment: before rclpy.init), unless a profiles file is named."""
-    env.setdefault(PROFILES_VARIABLE, str(WRITER_PROFILE))
-
-
 def ros_environment() -> dict[str, str]:
-    """This process's environment, with the venv as ament prefix if none is set, and the writer profile."""
+    """This process's environment, with the venv as ament prefix if none is set."""
     env = dict(os.environ)
     if not env.get("AMENT_PREFIX_PATH"):
         env["AMENT_PREFIX_PATH"] = sys.prefix
-    use_writer_profile(env)
     return env
 
 
@@ -229,7 +213,6 @@ def run_graph(
     started = time.monotonic()
     overrides = overrides or {}
     context = rclpy.Context()
-    use_writer_profile()
     # No rclpy signal handlers here: Ctrl-C must raise KeyboardInterrupt so the nodes get stopped.
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:

@@ -51,7 +51,6 @@ from rclpy.subscription import Subscription
 from hybrid_force_control import intraprocess
 from hybrid_force_control.bag import BagError, BagWriter, message_class, qos_profiles_yaml
 from hybrid_force_control.config import RecorderConfig
-from hybrid_force_control.graph import use_writer_profile
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import NodeParameters, dump_stacks_on_signal, take_waiting
 from hybrid_force_control.timebase import take_priority
@@ -230,7 +229,6 @@ def take_batch(executor, node: Node) -> None:
 def main(args: list[str] | None = None) -> int:
     # rclpy's own handlers would shut the context down at once and drop what is still queued;
     # these only ask the loop to stop, so the queues are drained into the bag first.
-    use_writer_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

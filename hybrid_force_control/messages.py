@@ -60,9 +60,8 @@ NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Re
 #   for 0.6 s under two publishers of 1200 messages/s each lost none of 7200 messages with it, 766
 #   with 100 (benchmarks/flood.py --freeze; README "Known limits").
 OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-# - Real time keeps 100. Readers acknowledged hundreds of samples at once (under Fast DDS's default
-#   heartbeat of 3 s; graph.WRITER_PROFILE's 0.1 s bounds that to 0.1 s of samples), and Fast DDS
-#   then removes each of them from the writer's history under the lock that publish() takes: with a depth of
+# - Real time keeps 100. Readers acknowledge hundreds of samples at once, and Fast DDS then removes
+#   each of them from the writer's history under the lock that publish() takes: with a depth of
 #   10000, a publish() of the sim waited 1-3 ms behind that several times a second, and those waits
 #   were its missed periods; 1000 missed as many (README "Real-time mode"). A late reader of a
 #   real-time loop loses what is older than the last 100 samples of a topic (0.1 s at 1 kHz).

@@ -23,7 +23,7 @@ import numpy as np
 from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagError
 from hybrid_force_control.config import read_parameter_file, write_parameter_file
-from hybrid_force_control.graph import Graph, use_writer_profile
+from hybrid_force_control.graph import Graph
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.runbag import SCENARIO_FILE, read_topics
 
@@ -70,7 +70,6 @@ def replay_check(bag: Path, params_file: Path | None = None, progress=None) -> l
     remap = {t: f"{ns}{t}" for t in topics}
     got: dict[str, dict[int, np.ndarray]] = {t: {} for t in CONTROLLERS.values()}
     context = rclpy.Context()
-    use_writer_profile()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = rclpy.create_node("hfc_replay_check", context=context)

@@ -32,7 +32,7 @@ from rclpy.subscription import Subscription
 from rclpy.task import Future
 
 from hybrid_force_control.config import NODE_PARAMS, ROS_BUILTIN, build_node_config, node_parameter_names, read_parameter_file
-from hybrid_force_control.graph import STACKS_SIGNAL, use_writer_profile
+from hybrid_force_control.graph import STACKS_SIGNAL
 from hybrid_force_control.params import ConfigError, kind
 
 
@@ -227,7 +227,6 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: Sequence[str] | Non
     publishing: the callback then fails ("publisher's context is invalid") with a FATAL log and a
     traceback. These only ask the spin loop to stop; the nodes are destroyed between callbacks.
     """
-    use_writer_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}

@@ -17,13 +17,12 @@ from pathlib import Path
 
 import pytest
 import yaml
-from rosgraph_msgs.msg import Clock
 
-from hybrid_force_control import graph, messages as m
+from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagReader, decode
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.engine import run as run_offline
-from hybrid_force_control.graph import CONTAINER, NODES, PACKAGE, PROFILES_VARIABLE, STACKS_SIGNAL, executable, ros_environment, stop_processes
+from hybrid_force_control.graph import CONTAINER, NODES, PACKAGE, STACKS_SIGNAL, executable, ros_environment, stop_processes
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.runbag import signals_from_bag
 from rosutil import CONFIG, SIGINT_HOLD, SIGINT_RUN_S, interrupt_run, probe, processes, start, wait_until
@@ -295,42 +294,6 @@ def test_a_run_whose_recorder_fell_behind_says_what_the_bag_lacks(tmp_path):
         for topic, n in lost.items():
             published = count_of(topic, steps) + (int(again[1]) if again and topic != m.TOPIC_CLOCK else 0)
             assert n > 0 and recorded[topic] + n == published, (topic, recorded[topic], n, published)
-
-
-HEARTBEAT_WRITER = """
-import json, time
-import rclpy
-from rclpy.duration import Duration
-from rosgraph_msgs.msg import Clock
-from hybrid_force_control.graph import use_writer_profile
-from hybrid_force_control.messages import OUTPUT_QOS
-use_writer_profile()
-rclpy.init()
-pub = rclpy.create_node("heartbeat_writer").create_publisher(Clock, "/heartbeat_probe", OUTPUT_QOS)
-while pub.get_subscription_count() < 1:
-    time.sleep(0.05)
-time.sleep(0.5)  # past the heartbeats that follow a match
-acked = []
-for _ in range(5):
-    pub.publish(Clock())
-    acked.append(pub.wait_for_all_acked(Duration(seconds=1.0)))
-print(json.dumps(acked))
-"""
-
-
-def test_a_writer_learns_within_a_second_that_its_sample_arrived(tmp_path):
-    """A process that calls graph.use_writer_profile sends a heartbeat every 0.1 s: each of 5 samples is acknowledged within 1 s. A profiles file of the user's own is kept (here one with Fast DDS's default of 3 s): at most 2 of the 5 are."""
-    own = tmp_path / "own_profiles.xml"
-    own.write_text(graph.WRITER_PROFILE.read_text().replace("<sec>0</sec>", "<sec>3</sec>").replace("<nanosec>100000000</nanosec>", "<nanosec>0</nanosec>"))
-    acked = {}
-    with probe() as p:
-        p.node.create_subscription(Clock, "/heartbeat_probe", lambda _: None, m.OUTPUT_QOS)  # the middleware acknowledges; no spin needed
-        for label, env in (("profile", {}), ("own", {PROFILES_VARIABLE: str(own)})):
-            r = subprocess.run([sys.executable, "-c", HEARTBEAT_WRITER], capture_output=True, text=True, timeout=60, env={**ros_environment(), **env})
-            assert r.returncode == 0, r.stderr
-            acked[label] = json.loads(r.stdout)
-    assert acked["profile"] == [True] * 5, acked
-    assert acked["own"].count(True) <= 2, acked  # a wait that sees no heartbeat fails, and heartbeats 3 s apart fall in 2 of 5 one-second waits at most
 
 
 def test_graph_run_stops_where_the_state_leaves_the_guards_range(tmp_path):
