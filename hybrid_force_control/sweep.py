@@ -290,6 +290,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ConfigError("--duration must be positive")
     bases = {}
     for config in args.configs:
+        if Path(config).stem in bases:  # the results are keyed by it: the second would replace the first
+            raise ConfigError(f"two configs named {Path(config).stem}: the sweep names each controller by its file's name")
         s = load_scenario(config)
         if args.duration is not None:
             s = dataclasses.replace(s, sim=dataclasses.replace(s.sim, duration=args.duration))

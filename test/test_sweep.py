@@ -79,6 +79,7 @@ def test_local_sweep_writes_table_csv_and_plots(tmp_path):
     (["--friction-factor=-1:1"], "joint_viscous: -0.5 is below the minimum 0.0"),
     (["--disturbance-amplitude=-1:1"], "disturbance_amplitude: -1.0 is below the minimum 0.0"),
     (["--duration", "0.0001"], "holds no step"),
+    (["config/paper_pd.yaml", "config/paper_pd.yaml"], "two configs named paper_pd"),  # one controller's results would replace the other's
 ])
 def test_bad_arguments_are_refused_with_a_reason(tmp_path, args, message):
     proc = subprocess.run([HFC, "sweep", *args, "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=60)
