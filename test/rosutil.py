@@ -15,6 +15,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from hybrid_force_control import messages as m
 from hybrid_force_control.graph import executable, ros_environment, stop_processes
+from hybrid_force_control.ros_params import take_waiting
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
@@ -34,13 +35,19 @@ class Probe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
+    def spin_once(self, timeout: float) -> None:
+        """One turn of the executor, then every message it was not woken for, as the nodes take
+        them (ros_params.take_waiting: rclpy 7.1.6's executors now and then miss one)."""
+        self.executor.spin_once(timeout_sec=timeout)
+        take_waiting(self.node)
+
     def spin_until(self, done: Callable[[], bool], timeout: float, what: str) -> None:
         """Spin until done() is true; fail the test naming `what` after timeout seconds."""
         end = time.monotonic() + timeout
         while not done():
             if time.monotonic() > end:
                 raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.02)
+            self.spin_once(0.02)
 
     def call(self, client, request, timeout: float, what: str, settled: Callable[[], bool] | None = None):
         """The response of client's service to request, sent again every CALL_RETRY_S until one comes.
@@ -73,7 +80,7 @@ class Probe:
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.02)
+            self.spin_once(0.02)
 
     def close(self) -> None:
         self.node.destroy_node()

@@ -36,7 +36,6 @@ from hybrid_force_control.diagnostics import TOPIC_DIAGNOSTICS
 from hybrid_force_control.engine import run as run_offline
 from hybrid_force_control.graph import executable, ros_environment
 from hybrid_force_control.mixer import Mixer
-from hybrid_force_control.ros_params import take_waiting
 from hybrid_force_control.runbag import write_run_bag
 from rosutil import CONFIG, Probe, probe
 from sim_node.node import ACKED, NOT_ACKED
@@ -199,8 +198,7 @@ class ProbeView(GraphView):
             self.on_status(s.name, ord(s.level), s.message)
 
     def spin(self, timeout: float) -> None:
-        self.p.executor.spin_once(timeout_sec=timeout)
-        take_waiting(self.p.node)  # a message the executor was not woken for, as the nodes take it (ros_params.take_waiting)
+        self.p.spin_once(timeout)
 
     def describe(self) -> str:
         return f"; the probe's /clock reader matched {self.clock_sub.get_publisher_count()} publisher(s) and received {self.clocks} message(s)"

@@ -151,7 +151,7 @@ def first_exchange(p, inbox: Inbox, send: Callable[[], None], stamp: int, what: 
         sent += 1
         retry = min(time.monotonic() + ANSWER_RETRY_S, deadline)
         while len(inbox.msgs) == start_len and time.monotonic() < retry:
-            p.executor.spin_once(timeout_sec=0.02)
+            p.spin_once(0.02)
     if sent > 1:
         p.spin_for(SETTLE_S)
     assert set(inbox.stamps(start_len)) == {stamp}, what
