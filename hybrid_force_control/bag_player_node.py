@@ -14,8 +14,9 @@ Publishers are reliable and keep-last `queue_depth`; transient local where every
 (the channel metadata `offered_qos_profiles`) was. Like `ros2 bag play`, the player does not wait
 for subscribers: whoever is not yet matched misses the first messages. To play to a known
 audience, start paused, let the subscribers connect, then resume. At the end of the bag the
-player waits (at most ACK_TIMEOUT_S) until reliable subscribers have acknowledged what it sent,
-then exits with status 0, or starts over at `start_offset` with `loop`.
+player waits (at most ros_params.ACK_TIMEOUT_S) until reliable subscribers have acknowledged
+what it sent, logs whether they all did (ros_params.ACKED, or a warning naming the topics
+that were not), then exits with status 0, or starts over at `start_offset` with `loop`.
 
 Services (std_srvs): ~/pause, ~/resume, ~/toggle_paused, ~/play_next (publish the next message
 while paused) as Trigger, ~/set_paused as SetBool. A bag that cannot be played gives one line
@@ -49,10 +50,9 @@ from hybrid_force_control.bag import SERIALIZATION_FORMAT, BagError, BagReader, 
 from hybrid_force_control.config import PlayerConfig
 from hybrid_force_control.messages import TOPIC_CLOCK, to_time
 from hybrid_force_control.params import ConfigError
-from hybrid_force_control.ros_params import NodeParameters, dump_stacks_on_signal
+from hybrid_force_control.ros_params import ACK_TIMEOUT_S, ACKED, NOT_ACKED, NodeParameters, dump_stacks_on_signal
 
 NODE_NAME = "bag_player"
-ACK_TIMEOUT_S = 2.0  # s, the longest the player waits at the end for the last messages' acks
 MAX_WAIT_S = 0.05  # s, the longest the loop sleeps, so that signals are seen promptly
 BATCH_S = 0.01  # s of publishing, when behind schedule, before requests are served again
 CLOCK_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
@@ -313,14 +313,16 @@ class BagPlayer(Node):
         self.paused = paused
         self._next_clock_ns = time.monotonic_ns()
 
-    def wait_for_acks(self, timeout_s: float = ACK_TIMEOUT_S) -> bool:
-        """Wait until reliable subscribers acknowledged everything sent, at most timeout_s in all."""
+    def wait_for_acks(self, timeout_s: float = ACK_TIMEOUT_S) -> list[str]:
+        """Wait until reliable subscribers acknowledged everything sent, at most timeout_s in all;
+        the topics whose subscribers did not."""
         deadline = time.monotonic() + timeout_s
-        acked = True
+        pending = []
         for pub in [*self._pubs.values(), *([self._clock_pub] if self._clock_pub else [])]:
             left = max(deadline - time.monotonic(), 0.0)
-            acked = pub.wait_for_all_acked(Duration(nanoseconds=round(left * 1e9))) and acked
-        return acked
+            if not pub.wait_for_all_acked(Duration(nanoseconds=round(left * 1e9))):
+                pending.append(pub.topic_name)
+        return pending
 
     # ------------------------------------------------------------------ services
 
@@ -396,7 +398,11 @@ def main(args: list[str] | None = None) -> int:
         while not stop.is_set() and not node.finished:
             executor.spin_once(timeout_sec=node.poll())
         if node.finished:
-            node.wait_for_acks()
+            pending = node.wait_for_acks()
+            if pending:
+                node.get_logger().warn(f"{NOT_ACKED} within {ACK_TIMEOUT_S:g} s: {', '.join(pending)}")
+            else:
+                node.get_logger().info(ACKED)
     except (ConfigError, BagError) as exc:
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         status = 2

@@ -145,6 +145,13 @@ def _all_names() -> frozenset[str]:
 SPIN_SLICE_S = 3600.0  # s; any finite timeout will do, see spin_until
 TAKE_WAITING_S = 0.1  # s between two looks for messages the executor was not woken for
 STOP_POLL_S = 0.05  # s between two looks for a stop signal
+# A node that exits drops whatever DDS has not delivered yet, so the sim and the bag player wait
+# for their reliable readers' acknowledgements first, and log the outcome with these lines. A
+# reader acknowledges at the writer's heartbeat (Fast DDS: every 3 s), and gets a sample it
+# missed only then, so the wait takes up to that long.
+ACK_TIMEOUT_S = 10.0  # s, the longest wait for the acknowledgements
+ACKED = "every subscriber has acknowledged the last messages"  # the log line once they have
+NOT_ACKED = "not every subscriber acknowledged the last messages"  # ... and once the wait gives up
 
 
 def take_waiting(node: Node) -> dict[str, int]:

@@ -38,7 +38,7 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import GuardParams
-from hybrid_force_control.ros_params import NodeParameters, run_node, take_waiting
+from hybrid_force_control.ros_params import ACK_TIMEOUT_S, ACKED, NOT_ACKED, NodeParameters, run_node, take_waiting
 from hybrid_force_control.timebase import PacingParams, deadline_misses, setup_pacing
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
 from sim_node.simulator import PlantDiverged, SimNodeParams, SimParams, Simulator, safe_torque
@@ -58,10 +58,7 @@ SETTLE_S = 0.3  # s, after the graph reports every endpoint, for the last matche
 WATCHDOG = "watchdog"
 
 WATCH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)  # the newest torque only
-ACK_TIMEOUT_S = 10.0  # s, for the subscribers to acknowledge the last states before the sim exits
-ACK_POLL_S = 0.01  # s, how often the sim checks for those acknowledgements
-ACKED = "every subscriber has acknowledged the last messages"  # the log line once they have
-NOT_ACKED = "not every subscriber acknowledged the last messages"  # ... and once the sim gives up waiting
+ACK_POLL_S = 0.01  # s, how often the sim checks for its subscribers' acknowledgements (ros_params.ACKED)
 
 
 class SimNode(Node):
@@ -302,7 +299,7 @@ class SimNode(Node):
             if pending and time.monotonic() < deadline:
                 return
             if pending:
-                log.warn(f"{NOT_ACKED} within {ACK_TIMEOUT_S} s: {', '.join(pending)}")
+                log.warn(f"{NOT_ACKED} within {ACK_TIMEOUT_S:g} s: {', '.join(pending)}")
             else:
                 log.info(ACKED)
             self.ack_timer.cancel()

@@ -36,9 +36,9 @@ from hybrid_force_control.diagnostics import TOPIC_DIAGNOSTICS
 from hybrid_force_control.engine import run as run_offline
 from hybrid_force_control.graph import executable, ros_environment
 from hybrid_force_control.mixer import Mixer
+from hybrid_force_control.ros_params import ACKED, NOT_ACKED
 from hybrid_force_control.runbag import write_run_bag
 from rosutil import CONFIG, Probe, probe
-from sim_node.node import ACKED, NOT_ACKED
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
 

@@ -31,11 +31,12 @@ from std_srvs.srv import SetBool, Trigger
 from hybrid_force_control.bag import BagReader, BagWriter, message_definition, qos_profiles_yaml
 from hybrid_force_control.graph import executable, ros_environment
 from hybrid_force_control.messages import stamp_ns
+from hybrid_force_control.ros_params import ACK_TIMEOUT_S, ACKED, NOT_ACKED
 from rosutil import CONFIG, Probe, probe, processes
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, via rosidl_parser
 
-TIMEOUT = 20.0  # s, for discovery, service answers and the player's start-up on a loaded machine
+TIMEOUT = 20.0  # s, for discovery, service answers and the player's start-up on a loaded machine (more than ACK_TIMEOUT_S)
 SERVICE_SETTLE_S = 0.5  # s between the services being up and the first request (Player.services_up)
 QUIET = 0.4  # s, how long nothing must arrive to count as "nothing is published"
 MS = 1_000_000  # ns
@@ -180,10 +181,13 @@ class Player:
         answer = self._repeated(name, request, lambda: started() or self.proc.poll() == 0)
         assert answer is None or answer.success, answer.message
 
-    def finish(self) -> None:
-        """Wait for the player to reach the end of the bag and exit with status 0."""
+    def finish(self, acked: bool = True) -> None:
+        """Wait for the player to reach the end of the bag and exit with status 0, having logged
+        that every subscriber acknowledged what it sent (or, with acked false, that one did not)."""
         self.p.spin_until(lambda: self.proc.poll() is not None, TIMEOUT, "the player to finish the bag")
-        assert self.proc.returncode == 0, self.log.read_text()
+        log = self.log.read_text()
+        assert self.proc.returncode == 0, log
+        assert (ACKED in log) == acked and (NOT_ACKED in log) != acked, log
 
 
 def drift_ns(actual: list[float], expected: list[float]) -> float:
@@ -275,6 +279,50 @@ def test_topic_filter_and_remap(tmp_path: Path, offline_bag: Path) -> None:
     assert rx_joints.data == joints
     assert rx_remapped.data == wrenches
     assert rx_original.data == [] and rx_pose.data == []
+
+
+# A subscriber in a process of its own that counts what it receives, a character per message, in a file.
+COUNTING_READER = """
+import sys
+import rclpy
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+rclpy.init()
+node = Node("hfc_play_counting_reader")
+out = open(sys.argv[1], "w")
+node.create_subscription(JointState, sys.argv[2], lambda _msg: (out.write("."), out.flush()), 10)
+try:
+    rclpy.spin(node)
+except KeyboardInterrupt:
+    pass
+"""
+
+
+def test_a_subscriber_that_stops_acknowledging_is_named_and_the_others_get_everything(tmp_path: Path) -> None:
+    """A reliable subscriber whose process is stopped mid-playback never acknowledges the rest: the
+    player waits ACK_TIMEOUT_S at the end, warns naming its topic and exits 0, and a live
+    subscriber of the same topic gets every message."""
+    bag = write_data_bag(tmp_path / "bag", n=2 * N_DATA)  # about 3 s of playback
+    got = tmp_path / "stopped_reader.txt"
+    reader = subprocess.Popen([sys.executable, "-c", COUNTING_READER, str(got), DATA], env=ros_environment(), start_new_session=True)
+    with probe() as p:
+        rx = Raw(p.node, JointState, DATA)
+        with processes(reader, play(tmp_path / "play.log", bag, "--start-paused")) as procs:
+            pl = Player(p, procs[1], tmp_path / "play.log")
+            pl.connect(rx)
+            pl.until(lambda: p.node.count_subscribers(DATA) == 2, "the other subscriber")
+            pl.resume(lambda: got.exists() and got.read_text() != "")
+            pl.until(lambda: got.exists() and got.read_text() != "", "the other subscriber's first message")
+            reader.send_signal(signal.SIGSTOP)
+            try:
+                pl.finish(acked=False)
+            finally:
+                reader.send_signal(signal.SIGCONT)
+            p.spin_until(lambda: len(rx.data) == 2 * N_DATA, 5.0, "every message")
+    assert len(got.read_text()) < 2 * N_DATA
+    warning = next(line for line in (tmp_path / "play.log").read_text().splitlines() if NOT_ACKED in line)
+    assert f"within {ACK_TIMEOUT_S:g} s: {DATA}" in warning
+    assert rx.data == [r.data for r in records(bag, DATA)]
 
 
 def test_start_offset_skips_the_first_part_of_an_independent_mcap(tmp_path: Path) -> None:
