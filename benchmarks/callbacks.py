@@ -24,6 +24,7 @@ import tempfile
 import timeit
 from pathlib import Path
 
+import installed  # benchmarks/installed.py: this script's directory is on the path
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import NODES as GRAPH_NODES
 from hybrid_force_control.graph import PACKAGE, executable, ros_environment
@@ -138,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", type=Path, default=Path(__file__).resolve().parents[1] / "config" / "paper_rbfln_hji.yaml")
     parser.add_argument("--duration", type=float, default=8.0)
     args = parser.parse_args(argv)
+    installed.check()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     print(json.dumps(measure(args.config, args.duration), indent=2))
     return 0

@@ -20,6 +20,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+import installed  # benchmarks/installed.py: this script's directory is on the path
 from hybrid_force_control.composed import EXECUTORS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeat", type=int, default=3, help="runs per case (default 3)")
     parser.add_argument("--duration", type=float, default=None, help="simulated seconds per run (default: the config's 10 s)")
     args = parser.parse_args(argv)
+    installed.check()
     load_start = os.getloadavg()
     rates: dict[tuple[str, bool], list[float | None]] = {(e, b): [] for e in EXECUTORS for b in (False, True)}
     with tempfile.TemporaryDirectory() as tmp:

@@ -22,6 +22,8 @@ import sys
 import time
 from pathlib import Path
 
+import installed  # benchmarks/installed.py: this script's directory is on the path
+
 TOPIC = "/flood"
 START_DELAY_S = 3.0  # s from the parent's start to the agreed first message: time to start and match
 
@@ -79,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.rate or not args.bag or args.publishers < 1:
         parser.error("--rate, --bag and --publishers >= 1 are needed")
+    installed.check()
 
     from mcap.reader import make_reader
 

@@ -35,6 +35,8 @@ import sys
 import threading
 import time
 
+import installed  # benchmarks/installed.py: this script's directory is on the path
+
 ROLES = ("recorder", "position", "force", "mixer", "sim")
 WARMUP = 200  # steps before the clock starts
 
@@ -273,6 +275,7 @@ def main(argv: list[str] | None = None) -> int:
     one.add_argument("--recorder", action="store_true")
     args = parser.parse_args(argv)
     if args.cmd == "run":
+        installed.check()
         print(json.dumps({"steps_per_s": run(args.steps, args.composed, args.executor, args.recorder, tuple(args.with_sim), args.bag)}))
         return 0
     try:

@@ -28,6 +28,8 @@ import tempfile
 import timeit
 from pathlib import Path
 
+import installed  # benchmarks/installed.py: this script's directory is on the path
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = [ROOT / "config" / "paper_rbfln_hji.yaml", ROOT / "config" / "paper_pd.yaml"]
 # The hash seed fixes the order of sets and dicts of strings; OpenBLAS's worker threads, which numpy
@@ -132,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.child:
         child(args.child[0], float(args.child[1]))
         return 0
+    installed.check()
     if args.batch is not None:
         if args.batch < 1:
             parser.error("--batch needs at least 1 lane")

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import installed  # benchmarks/installed.py: this script's directory is on the path
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.engine import ClosedLoop, Scenario
 from sim_node.simulator import PlantDiverged, SimNodeParams, safe_torque
@@ -65,6 +66,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default=str(ROOT / "config" / "paper_rbfln_hji.yaml"))
     args = parser.parse_args()
+    installed.check()
     scenario = load_scenario(Path(args.config))
     dt = scenario.sim.dt
     print("| lateness | the run |\n|---|---|")

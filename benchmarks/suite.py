@@ -53,7 +53,8 @@ from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import NODES, check_groups, last_error
 from hybrid_force_control.timebase import PacingParams, deadline_misses
 
-import callbacks  # benchmarks/callbacks.py, flood.py and instructions.py: this script's directory is on the path
+import callbacks  # benchmarks/callbacks.py, flood.py, installed.py and instructions.py: this script's directory is on the path
+import installed
 import instructions
 from flood import cpu_s
 
@@ -642,6 +643,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="shorter runs (2 s graph runs, one stack/floor pair per layout, 200 batched runs)")
     parser.add_argument("--update-readme", action="store_true", help="replace the README's benchmark block with this run's table")
     args = parser.parse_args(argv)
+    installed.check()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     duration = 2.0 if args.quick else 10.0
     pairs = 1 if args.quick else LOCKSTEP_PAIRS

@@ -1,5 +1,6 @@
 """benchmarks/suite.py's step by segment, on a bag whose publish times are known; benchmarks/latency.py's loop;
-benchmarks/instructions.py's count; a failing benchmark in the suite; the real-time rows; publish_waits.py's reading of a trace."""
+benchmarks/instructions.py's count; a failing benchmark in the suite; the real-time rows; publish_waits.py's reading of a trace;
+installed.py's check that the installed package is the working tree's."""
 from __future__ import annotations
 
 import sys
@@ -11,6 +12,7 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagWriter
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import installed  # noqa: E402
 import instructions  # noqa: E402
 import latency  # noqa: E402
 import suite  # noqa: E402
@@ -189,3 +191,23 @@ def test_the_machine_s_own_speed_is_timed_around_each_stage():
     assert len(times) == 2 and all(t > 0.0 for t in times)
     row = suite.steadiness({"offline": [20.0, 21.0], "graph": [22.0, 50.0], "recorder": [25.0, 24.0]})
     assert "20.0-50.0 ns, the slowest around graph | the fastest | 2.50 |" in row
+
+
+def test_a_benchmark_stops_where_the_installed_package_is_not_the_working_tree(tmp_path, capsys):
+    """A tree equal to the installed packages passes; a file edited or added in the tree is named,
+    and check() exits with status 2: a script run by hand would otherwise measure the old code."""
+    import importlib
+    import shutil
+
+    for name in installed.PACKAGES:
+        shutil.copytree(Path(importlib.import_module(name).__file__).parent, tmp_path / name, ignore=shutil.ignore_patterns("__pycache__"))
+    assert installed.differences(tmp_path) == []
+    installed.check(tmp_path)
+    with open(tmp_path / "hybrid_force_control" / "force.py", "a") as f:
+        f.write("# an edit\n")
+    (tmp_path / "sim_node" / "new_part.py").write_text("")
+    assert installed.differences(tmp_path) == ["hybrid_force_control/force.py", "sim_node/new_part.py"]
+    with pytest.raises(SystemExit) as stop:
+        installed.check(tmp_path)
+    assert stop.value.code == 2
+    assert "hybrid_force_control/force.py, sim_node/new_part.py" in capsys.readouterr().err
