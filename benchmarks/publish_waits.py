@@ -22,6 +22,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import installed  # benchmarks/installed.py: this script's directory is on the path
+
 ROOT = Path(__file__).resolve().parents[1]
 TRACING = Path("/sys/kernel/tracing")
 EVENTS = ("sched/sched_switch", "sched/sched_waking")
@@ -94,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threshold-ms", type=float, default=0.5, help="mark publishes longer than this")
     parser.add_argument("--set", action="append", default=["torque_mixer.partner_timeout=0.002"], metavar="NODE.PARAM=VALUE")
     args = parser.parse_args(argv)
+    installed.check()
     if not (TRACING / "trace_marker").exists():
         subprocess.run(["mount", "-t", "tracefs", "nodev", str(TRACING)], check=False)
     if not (TRACING / "trace_marker").exists() or not os.access(TRACING / "trace_marker", os.W_OK):
