@@ -281,7 +281,8 @@ def test_topic_filter_and_remap(tmp_path: Path, offline_bag: Path) -> None:
     assert rx_original.data == [] and rx_pose.data == []
 
 
-# A subscriber in a process of its own that counts what it receives, a character per message, in a file.
+# A subscriber in a process of its own that counts what it receives, a character per message, in
+# a file; it writes "matched" first, once it has matched a publisher.
 COUNTING_READER = """
 import sys
 import rclpy
@@ -290,7 +291,14 @@ from sensor_msgs.msg import JointState
 rclpy.init()
 node = Node("hfc_play_counting_reader")
 out = open(sys.argv[1], "w")
-node.create_subscription(JointState, sys.argv[2], lambda _msg: (out.write("."), out.flush()), 10)
+sub = node.create_subscription(JointState, sys.argv[2], lambda _msg: (out.write("."), out.flush()), 10)
+
+def matched():
+    if sub.get_publisher_count() > 0:
+        out.write("matched"), out.flush()
+        timer.cancel()
+
+timer = node.create_timer(0.01, matched)
 try:
     rclpy.spin(node)
 except KeyboardInterrupt:
@@ -310,16 +318,16 @@ def test_a_subscriber_that_stops_acknowledging_is_named_and_the_others_get_every
         with processes(reader, play(tmp_path / "play.log", bag, "--start-paused")) as procs:
             pl = Player(p, procs[1], tmp_path / "play.log")
             pl.connect(rx)
-            pl.until(lambda: p.node.count_subscribers(DATA) == 2, "the other subscriber")
-            pl.resume(lambda: got.exists() and got.read_text() != "")
-            pl.until(lambda: got.exists() and got.read_text() != "", "the other subscriber's first message")
+            pl.until(lambda: got.exists() and got.read_text() == "matched", "the other subscriber to match the player")
+            pl.resume(lambda: len(got.read_text()) > len("matched"))
+            pl.until(lambda: len(got.read_text()) > len("matched"), "the other subscriber's first message")
             reader.send_signal(signal.SIGSTOP)
             try:
                 pl.finish(acked=False)
             finally:
                 reader.send_signal(signal.SIGCONT)
             p.spin_until(lambda: len(rx.data) == 2 * N_DATA, 5.0, "every message")
-    assert len(got.read_text()) < 2 * N_DATA
+    assert len(got.read_text()) < len("matched") + 2 * N_DATA
     warning = next(line for line in (tmp_path / "play.log").read_text().splitlines() if NOT_ACKED in line)
     assert f"within {ACK_TIMEOUT_S:g} s: {DATA}" in warning
     assert rx.data == [r.data for r in records(bag, DATA)]
