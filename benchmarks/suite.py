@@ -51,7 +51,7 @@ import numpy as np
 from hybrid_force_control import messages as m
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import NODES, check_groups, last_error
-from hybrid_force_control.timebase import PacingParams, deadline_misses
+from hybrid_force_control.timebase import NO_SHARED_MEMORY, PacingParams, deadline_misses
 
 import callbacks  # benchmarks/callbacks.py, flood.py, installed.py and instructions.py: this script's directory is on the path
 import installed
@@ -393,8 +393,7 @@ def realtime(tmp: Path, duration: float, composed_mode: bool, run: int = 0) -> d
     diverged = "diverged" in text
     fifo = re.search(r"real time: SCHED_FIFO priority (\d+)", text)  # timebase.take_priority's line (composed: one per node of the process)
     scheduler = f"SCHED_FIFO {fifo[1]}" if fifo else "default scheduler"
-    udp = re.search(r"real time: Fast DDS transports FASTDDS_BUILTIN_TRANSPORTS=(\S+)", text)  # timebase.check_transports's line
-    scheduler += f", Fast DDS {udp[1]}" if udp else ", Fast DDS with shared memory"
+    scheduler += ", Fast DDS without shared memory" if NO_SHARED_MEMORY in text else ", Fast DDS with shared memory"  # timebase.check_transports's line
     if not m:
         why = last_error(log).removeprefix(": ")  # the sim's reason, as hfc run gives it
         return {"completed": False, "diverged": diverged, "scheduler": scheduler, "note": (why or (text.strip().splitlines() or ["no output"])[-1])[:300]}

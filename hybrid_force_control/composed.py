@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Callable
 
 from hybrid_force_control import intraprocess
-from hybrid_force_control.graph import LOOP_NODES, mode_environment, node_arguments, run_overrides
+from hybrid_force_control.graph import LOOP_NODES, mode_environment, node_arguments, restore_environment, run_overrides, set_environment
 from hybrid_force_control.messages import INTRAPROCESS_TOPICS
 from hybrid_force_control.params import ConfigError
 from hybrid_force_control.ros_params import take_waiting
@@ -215,8 +215,7 @@ def run_composed(
     # The logs' directory and the mode's variables (graph.mode_environment), for this run only:
     # rclpy.init reads them.
     environment = {**({"ROS_LOG_DIR": str(logs)} if logs is not None else {}), **mode_environment(mode)}
-    saved_environment = {k: os.environ.get(k) for k in environment}
-    os.environ.update(environment)
+    saved_environment = set_environment(environment)
     context = rclpy.Context()
     started = time.monotonic()
     try:
@@ -276,11 +275,7 @@ def run_composed(
         intraprocess.uninstall(context)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        for k, v in saved_environment.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        restore_environment(saved_environment)
         if logs is not None:
             _name_log_file(logs)
     result.wall_s = time.monotonic() - started

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from hybrid_force_control.params import ConfigError
-from hybrid_force_control.timebase import REALTIME_ENVIRONMENT
+from hybrid_force_control.timebase import realtime_environment
 
 PACKAGE = "hybrid_force_control"
 NODES = ("mcap_recorder", "position_controller", "force_controller", "torque_mixer", "sim_node")
@@ -39,9 +39,26 @@ def ros_environment() -> dict[str, str]:
 
 
 def mode_environment(mode: str) -> dict[str, str]:
-    """What a run in `mode` adds to the environment: in real time, timebase.REALTIME_ENVIRONMENT's
-    variables that this process does not set itself."""
-    return {k: v for k, v in REALTIME_ENVIRONMENT.items() if k not in os.environ} if mode == "realtime" else {}
+    """What a run in `mode` adds to this process's environment, for its processes and its own
+    participant: in real time, timebase.realtime_environment's variables (Fast DDS without
+    shared memory)."""
+    return realtime_environment(os.environ) if mode == "realtime" else {}
+
+
+def set_environment(values: dict[str, str]) -> dict[str, str | None]:
+    """Put values into os.environ (rclpy.init and the middleware's first participant read it);
+    what they replaced, for restore_environment."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    return saved
+
+
+def restore_environment(saved: dict[str, str | None]) -> None:
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
 
 
 def run_environment(mode: str) -> dict[str, str]:
@@ -212,16 +229,20 @@ def run_graph(
     result = GraphRun(bag=bag, logs=logs)
     started = time.monotonic()
     overrides = overrides or {}
+    env = run_environment(mode)
+    # This process's own participant (the monitor's) takes the mode's variables too, as its
+    # processes do, so that in real time no participant of the run maps a shared-memory port.
+    saved_environment = set_environment(mode_environment(mode))
     context = rclpy.Context()
-    # No rclpy signal handlers here: Ctrl-C must raise KeyboardInterrupt so the nodes get stopped.
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     try:
+        # No rclpy signal handlers here: Ctrl-C must raise KeyboardInterrupt so the nodes get stopped.
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         monitor = rclpy.create_node("hfc_run_monitor", context=context)
         if progress is not None:
             monitor.create_subscription(Clock, TOPIC_CLOCK, lambda msg: progress(msg.clock.sec + msg.clock.nanosec * 1e-9), QOS)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(monitor)
-        with Graph(config, logs, env=run_environment(mode)) as graph:
+        with Graph(config, logs, env=env) as graph:
             graph.start("mcap_recorder", [*recorder_overrides(mode), *overrides.get("mcap_recorder", []), f"bag_path:={bag}"])
             node_overrides = run_overrides(overrides, mode, extra_subscribers=1)  # the sim last: its process starts the run
             grouped = {name: group for group in groups for name in group}
@@ -247,6 +268,7 @@ def run_graph(
         monitor.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
+        restore_environment(saved_environment)
     result.wall_s = time.monotonic() - started
     for label, names in graph.members.items():  # the run is in the bag; a node that did not stop cleanly is worth a word
         code, log = result.returncodes.get(names[0]), graph.logs / f"{label}.log"

@@ -3,7 +3,9 @@ how the loop's time is paced."""
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 from hybrid_force_control.params import param
 
@@ -31,13 +33,33 @@ class PacingParams:
                                  "or an rtprio limit (README '`ros2 run` and the nodes')", 0, 99, read_only=True)
 
 
-# Real time runs Fast DDS on UDP only: its shared-memory transport checks a port's listeners
-# when it opens one and can sleep a third of its health-check timeout (333 ms by default) doing
-# so, holding locks that publish() and take() need in every process of the graph (Fast DDS issue
-# 6535; README "Real-time mode"). hfc run sets this for the processes it starts, unless the
-# variable is set already.
-REALTIME_ENVIRONMENT = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
-SHM_FREE_TRANSPORTS = ("UDPv4", "UDPv6")
+# Real time keeps Fast DDS off shared memory: its shared-memory transport checks a port's
+# listeners when it opens one and can sleep a third of its health-check timeout (333 ms by
+# default) doing so, holding locks that publish() and take() need in every process of the graph
+# (Fast DDS issue 6535; README "Real-time mode"). FASTDDS_BUILTIN_TRANSPORTS=UDPv4 does that,
+# except under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (or the older ROS_LOCALHOST_ONLY=1):
+# rmw_fastrtps (8.4.3) then sets the transports itself, shared memory and UDP on 127.0.0.1,
+# whatever that variable or a profile says. There, real time leaves discovery to the middleware's
+# own settings (SYSTEM_DEFAULT) and gives it UDP_LOCALHOST_PROFILE, the same reach without shared
+# memory. hfc run sets these for the processes it starts and for its own.
+UDP_LOCALHOST_PROFILE = Path(__file__).with_name("fastdds_udp_localhost.xml")
+NO_SHARED_MEMORY = "real time: Fast DDS without shared memory"  # check_transports's line when the process maps none
+
+
+def localhost_only(env: Mapping[str, str]) -> bool:
+    """Whether rmw_fastrtps sets its own transports, shared memory among them, under env."""
+    return env.get("ROS_LOCALHOST_ONLY") == "1" or env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST"
+
+
+def realtime_environment(env: Mapping[str, str]) -> dict[str, str]:
+    """The variables that a real-time process started with env needs on top of it for Fast DDS
+    without shared memory ({} where env names its own transports or profile)."""
+    if localhost_only(env):
+        if env.get("FASTRTPS_DEFAULT_PROFILES_FILE"):  # the user's own profile; check_transports says what it gives
+            return {}
+        unset_localhost_only = {"ROS_LOCALHOST_ONLY": ""} if env.get("ROS_LOCALHOST_ONLY") == "1" else {}  # rcl reads "" as not set
+        return {**unset_localhost_only, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT", "FASTRTPS_DEFAULT_PROFILES_FILE": str(UDP_LOCALHOST_PROFILE)}
+    return {} if env.get("FASTDDS_BUILTIN_TRANSPORTS") else {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
 
 
 def missed_periods(interval_ns: int, dt_ns: int) -> int:
@@ -80,7 +102,7 @@ def set_fifo(priority: int) -> int:
 
 def setup_pacing(node) -> None:
     """Run node's process under SCHED_FIFO at its thread_priority (PacingParams) in either mode,
-    and in real time check its Fast DDS transports (REALTIME_ENVIRONMENT).
+    and in real time check that Fast DDS runs without shared memory (realtime_environment).
 
     Under the default scheduler a woken node waits for whatever else holds a core: in real time
     the sim's timer came late in 3-5 % of 1 kHz periods with the 2 cores shared by five
@@ -108,12 +130,26 @@ def take_priority(node, priority: int, label: str, warn: bool = False) -> None:
     node.get_logger().info(f"{label}: SCHED_FIFO priority {priority} for the {threads} threads of this process")
 
 
+def shared_memory_ports() -> list[str] | None:
+    """The Fast DDS shared-memory ports that this process maps (/dev/shm/fastrtps_port*, one a
+    participant listens on and one each it sends to), or None where /proc/self/maps is unreadable."""
+    try:
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as maps:
+            return sorted({line.split()[-1] for line in maps if "/dev/shm/fastrtps_port" in line})
+    except OSError:
+        return None
+
+
 def check_transports(node) -> None:
-    """Log the Fast DDS transports of node's process; a warning if shared memory may be among them."""
-    value = os.environ.get("FASTDDS_BUILTIN_TRANSPORTS", "")
-    if value.split("?")[0] in SHM_FREE_TRANSPORTS:
-        node.get_logger().info(f"real time: Fast DDS transports FASTDDS_BUILTIN_TRANSPORTS={value}")
+    """Log whether node's process runs Fast DDS with shared memory, as the segments it maps show
+    (its participant exists once the node does); a warning if it does, or if it cannot tell."""
+    ports = shared_memory_ports()
+    if ports == []:
+        node.get_logger().info(f"{NO_SHARED_MEMORY} (no /dev/shm/fastrtps_port* mapped)")
         return
-    node.get_logger().warn(f"real time: Fast DDS may use shared memory (FASTDDS_BUILTIN_TRANSPORTS={value or 'unset'}), whose port "
-                           "health check can hold a publish for 333 ms (Fast DDS issue 6535); across processes set "
-                           "FASTDDS_BUILTIN_TRANSPORTS=UDPv4 for every node, as hfc run does (README 'Real-time mode')")
+    seen = f"this process maps {ports[0]}" if ports else "/proc/self/maps is unreadable, so this is not known"
+    node.get_logger().warn(f"real time: Fast DDS may use shared memory ({seen}), whose port health check can hold a publish for 333 ms "
+                           "(Fast DDS issue 6535); start every node of the graph without it, as hfc run --mode realtime does: "
+                           "FASTDDS_BUILTIN_TRANSPORTS=UDPv4, or under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (which adds shared memory "
+                           f"whatever that variable says) ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT FASTRTPS_DEFAULT_PROFILES_FILE={UDP_LOCALHOST_PROFILE} "
+                           "(README 'Real-time mode')")

@@ -16,6 +16,7 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.bag import BagReader, decode
 from hybrid_force_control.composed import EXECUTORS, LOG_FILE
 from hybrid_force_control.config import read_parameter_file
+from hybrid_force_control.timebase import NO_SHARED_MEMORY
 from rosutil import SIGINT_HOLD, SIGINT_RUN_S, Inbox, interrupt_run, probe
 from test_graph import GRAPH_TOPICS, HFC, PAPER, REALTIME_SOFT, by_topic, count_of, hfc
 
@@ -89,7 +90,7 @@ def test_composed_realtime_records_without_chunks_unless_told_otherwise(tmp_path
             assert bool(make_reader(f).get_summary().chunk_indexes) is chunked, preset
         assert [m.stamp_ns(s) for s in by_topic(bag)[m.TOPIC_JOINT_STATES]] == [k * 10_000_000 for k in range(50)]
         log = (tmp_path / f"{bag.name}.logs" / LOG_FILE).read_text()
-        assert log.count("real time: Fast DDS transports FASTDDS_BUILTIN_TRANSPORTS=UDPv4") == 4  # the four loop nodes
+        assert log.count(NO_SHARED_MEMORY) == 4  # the four loop nodes
 
 
 def test_composed_without_a_bag_runs_no_recorder():

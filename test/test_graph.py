@@ -25,6 +25,7 @@ from hybrid_force_control.engine import run as run_offline
 from hybrid_force_control.graph import CONTAINER, NODES, PACKAGE, STACKS_SIGNAL, executable, ros_environment, stop_processes
 from hybrid_force_control.metrics import compute
 from hybrid_force_control.runbag import signals_from_bag
+from hybrid_force_control.timebase import NO_SHARED_MEMORY
 from rosutil import CONFIG, SIGINT_HOLD, SIGINT_RUN_S, interrupt_run, probe, processes, start, wait_until
 
 pytestmark = pytest.mark.filterwarnings("ignore:module .sre_:DeprecationWarning")  # lark, in mcap_ros2
@@ -341,7 +342,7 @@ def test_realtime_mode_runs_on_the_wall_clock(tmp_path):
         text = (tmp_path / "rt.logs" / f"{node}.log").read_text()
         assert "real time: each input keeps its newest message only" in text, node
         assert f"real time: each output keeps its last {m.OUTPUT_QOS_REALTIME.depth} messages for resending" in text, node
-        assert "real time: Fast DDS transports FASTDDS_BUILTIN_TRANSPORTS=UDPv4" in text, node  # hfc run's choice for real time
+        assert NO_SHARED_MEMORY in text, node  # hfc run's choice for real time (timebase.realtime_environment), as the process maps it
         # SCHED_FIFO at the default priority, or the reason the machine refused it
         assert re.search(r"real time: (SCHED_FIFO priority 50 for the \d+ threads|cannot set SCHED_FIFO priority 50 \()", text), node
     # the recorder below the loop in real time (graph.recorder_overrides)
