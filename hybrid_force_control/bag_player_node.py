@@ -50,7 +50,7 @@ from hybrid_force_control.bag import SERIALIZATION_FORMAT, BagError, BagReader, 
 from hybrid_force_control.config import PlayerConfig
 from hybrid_force_control.messages import TOPIC_CLOCK, to_time
 from hybrid_force_control.params import ConfigError
-from hybrid_force_control.ros_params import ACK_TIMEOUT_S, ACKED, NOT_ACKED, NodeParameters, dump_stacks_on_signal
+from hybrid_force_control.ros_params import ACK_TIMEOUT_S, NodeParameters, dump_stacks_on_signal, log_acknowledgements
 
 NODE_NAME = "bag_player"
 MAX_WAIT_S = 0.05  # s, the longest the loop sleeps, so that signals are seen promptly
@@ -398,11 +398,7 @@ def main(args: list[str] | None = None) -> int:
         while not stop.is_set() and not node.finished:
             executor.spin_once(timeout_sec=node.poll())
         if node.finished:
-            pending = node.wait_for_acks()
-            if pending:
-                node.get_logger().warn(f"{NOT_ACKED} within {ACK_TIMEOUT_S:g} s: {', '.join(pending)}")
-            else:
-                node.get_logger().info(ACKED)
+            log_acknowledgements(node.get_logger(), node.wait_for_acks())
     except (ConfigError, BagError) as exc:
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         status = 2

@@ -154,6 +154,14 @@ ACKED = "every subscriber has acknowledged the last messages"  # the log line on
 NOT_ACKED = "not every subscriber acknowledged the last messages"  # ... and once the wait gives up
 
 
+def log_acknowledgements(logger, pending: list[str]) -> None:
+    """The outcome of the end-of-run wait: ACKED, or a warning naming the topics still pending."""
+    if pending:
+        logger.warn(f"{NOT_ACKED} within {ACK_TIMEOUT_S:g} s: {', '.join(pending)}")
+    else:
+        logger.info(ACKED)
+
+
 def take_waiting(node: Node) -> dict[str, int]:
     """Hand every message waiting in node's subscriptions to its callback; {topic: count taken}.
 

@@ -38,7 +38,7 @@ from hybrid_force_control import messages as m
 from hybrid_force_control.arm import ArmParams
 from hybrid_force_control.diagnostics import Diagnostics
 from hybrid_force_control.guard import GuardParams
-from hybrid_force_control.ros_params import ACK_TIMEOUT_S, ACKED, NOT_ACKED, NodeParameters, run_node, take_waiting
+from hybrid_force_control.ros_params import ACK_TIMEOUT_S, NodeParameters, log_acknowledgements, run_node, take_waiting
 from hybrid_force_control.timebase import PacingParams, deadline_misses, setup_pacing
 from sim_node.plant import ContactParams, DisturbanceParams, Plant
 from sim_node.simulator import PlantDiverged, SimNodeParams, SimParams, Simulator, safe_torque
@@ -298,10 +298,7 @@ class SimNode(Node):
             pending = [pub.topic_name for pub in self.pubs.values() if not pub.wait_for_all_acked(Duration(seconds=0))]
             if pending and time.monotonic() < deadline:
                 return
-            if pending:
-                log.warn(f"{NOT_ACKED} within {ACK_TIMEOUT_S:g} s: {', '.join(pending)}")
-            else:
-                log.info(ACKED)
+            log_acknowledgements(log, pending)
             self.ack_timer.cancel()
             if self.node_params.stop_at_end and not self.done.done():
                 self.done.set_result(0)
