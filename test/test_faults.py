@@ -458,7 +458,12 @@ def test_sim_restarted_mid_run_and_the_controllers_start_fresh(tmp_path):
 
 
 # --- 3. bad live parameter updates ---------------------------------------------------------------
-PARAMS_RUN_S = 5.0  # s of sim time: several s of wall time even for a fast graph, so that the probe is matched and the updates land mid-run
+# s of sim time: 7.5 s of wall time even at 2000 steps/s, so that the updates land mid-run and the
+# probe is matched first. The sim waits for the recorder's /clock reader, not the probe's; a probe
+# whose announcement the sim's participant missed is matched at Fast DDS's next discovery
+# heartbeat, up to 3 s later. A 5 s run (2.6 s of wall time) once ended before that: the probe had
+# matched the sim's writer, the writer not the probe, and no /clock came.
+PARAMS_RUN_S = 15.0
 SERVICE_TIMEOUT = 20.0  # s
 # (node, values set together, words the reason must contain)
 BAD_UPDATES = [
