@@ -15,7 +15,7 @@ r = [l1 c1 + l2 c12, l1 s1 + l2 s12], J = dr/dq, and the Cartesian (operational-
 of (2.5): M_r = J^-T M J^-1, C_r = J^-T (C - M J^-1 dJ) J^-1, G_r = J^-T g.
 
 The step functions of the core use the component forms (`trig`, `tool`, `kinematics`, `inertia_terms`,
-`normal_rows`, `ik`), written on scalars with an Ops of hybrid_force_control.lanes so that they
+`normal_rows`, `ik`, `ik_jacobian`), written on scalars with an Ops of hybrid_force_control.lanes so that they
 run on Python floats for one run and on arrays for a batch. The matrix forms below them
 (`inertia`, `jacobian`, `cartesian_dynamics`, ...) are built from the same components and
 broadcast over leading axes: q of shape (..., 2) gives M of shape (..., 2, 2).
@@ -129,16 +129,35 @@ def _cos_q2(p: ArmParams, x, y):
     return (x * x + y * y - p.l1 * p.l1 - p.l2 * p.l2) / (2.0 * p.l1 * p.l2)
 
 
+def _ik(p: ArmParams, x, y, elbow_sign: float, ops: Ops) -> tuple:
+    """(q1, q2, a, b) of ik, with (a, b) = (l1 + l2 cos q2, l2 sin q2): the tool in the frame of link 1."""
+    c2 = _cos_q2(p, x, y)
+    if ops is SCALAR and abs(c2) > 1.0:
+        raise ValueError(f"target {[x, y]} is out of the arm's reach")
+    a, b = p.l1 + p.l2 * c2, p.l2 * elbow_sign * ops.sqrt((1.0 - c2) * (1.0 + c2))  # sin q2 from cos q2, on q2's branch
+    return ops.atan2(y, x) - ops.atan2(b, a), elbow_sign * ops.acos(c2), a, b
+
+
 def ik(p: ArmParams, x, y, elbow_sign: float, ops: Ops = SCALAR) -> tuple:
     """(q1, q2) that put the tool at (x, y); elbow_sign -1 for "up" (q2 <= 0), +1 for "down".
 
     On floats, raises ValueError when the point is out of reach; on a batch, those lanes are NaN.
     """
-    c2 = _cos_q2(p, x, y)
-    if ops is SCALAR and abs(c2) > 1.0:
-        raise ValueError(f"target {[x, y]} is out of the arm's reach")
-    q2 = elbow_sign * ops.acos(c2)
-    return ops.atan2(y, x) - ops.atan2(p.l2 * ops.sin(q2), p.l1 + p.l2 * ops.cos(q2)), q2
+    return _ik(p, x, y, elbow_sign, ops)[:2]
+
+
+def ik_jacobian(p: ArmParams, x, y, elbow_sign: float, ops: Ops = SCALAR) -> tuple:
+    """(q1, q2, j00, j01, j10, j11): ik's joints and the Jacobian there, for a point off the base.
+
+    The Jacobian comes from (x, y) by algebra instead of the sines and cosines of the joints:
+    with (a, b) the tool in the frame of link 1 and a^2 + b^2 = x^2 + y^2 = r^2 (law of cosines),
+    cos q1 = (x a + y b) / r^2, sin q1 = (y a - x b) / r^2, and link 2 spans
+    (l2 cos(q1 + q2), l2 sin(q1 + q2)) = (x - l1 cos q1, y - l1 sin q1); see `tool`.
+    """
+    q1, q2, a, b = _ik(p, x, y, elbow_sign, ops)
+    r2 = x * x + y * y
+    c1, s1 = (x * a + y * b) / r2, (y * a - x * b) / r2
+    return q1, q2, -y, p.l1 * s1 - y, x, x - p.l1 * c1
 
 
 ELBOW_SIGN = {"up": -1.0, "down": 1.0}

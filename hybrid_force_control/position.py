@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hybrid_force_control.arm import ArmParams, clamp_to_reach, elbow_sign, ik, kinematics
+from hybrid_force_control.arm import ArmParams, clamp_to_reach, elbow_sign, ik_jacobian, kinematics
 from hybrid_force_control.lanes import SCALAR, Ops
 from hybrid_force_control.params import ConfigError, param
 
@@ -84,8 +84,7 @@ class PositionController:
         if self.config.selection:  # the normal axis is the force loop's: no x error for the PD
             x_d, dx_d = x, j00 * v1 + j01 * v2
         x_d, y_d = clamp_to_reach(arm, x_d, y_d, ops)  # a path beyond the arm's reach: its nearest reachable point
-        qd1, qd2 = ik(arm, x_d, y_d, self.sign, ops)
-        _, _, k00, k01, k10, k11 = kinematics(arm, qd1, qd2, ops)
+        qd1, qd2, k00, k01, k10, k11 = ik_jacobian(arm, x_d, y_d, self.sign, ops)
         det_d = k00 * k11 - k01 * k10
         dqd1, dqd2 = (k11 * dx_d - k01 * dy_d) / det_d, (k00 * dy_d - k10 * dx_d) / det_d
         tau1 = -self.kp[0] * (q1 - qd1) - self.kv[0] * (v1 - dqd1)  # (2.2)

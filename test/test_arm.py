@@ -17,6 +17,7 @@ from hybrid_force_control.arm import (
     gravity_terms,
     gravity_torque,
     ik,
+    ik_jacobian,
     inertia,
     inertia_terms,
     inv2,
@@ -323,6 +324,8 @@ def test_vector_ops_on_a_batch_equal_scalar_ops_per_lane(arm):
         (lambda *a, ops: normal_rows(arm, *a, ops), (q[:, 0], q[:, 1], dq[:, 0], dq[:, 1])),
         (lambda *a, ops: ik(arm, *a, -1.0, ops), tuple(reachable_targets(arm, len(q), np.random.default_rng(SEED)).T)),
         (lambda *a, ops: ik(arm, *a, 1.0, ops), tuple(reachable_targets(arm, len(q), np.random.default_rng(SEED)).T)),
+        (lambda *a, ops: ik_jacobian(arm, *a, -1.0, ops), tuple(reachable_targets(arm, len(q), np.random.default_rng(SEED)).T)),
+        (lambda *a, ops: ik_jacobian(arm, *a, 1.0, ops), tuple(reachable_targets(arm, len(q), np.random.default_rng(SEED)).T)),
     ]
     for fn, args in cases:
         batched = np.array(_flat(fn(*args, ops=VECTOR)))
@@ -341,6 +344,17 @@ def test_component_ik_equals_inverse_kinematics(arm, elbow):
         assert isinstance(q1, float) and isinstance(q2, float)
         np.testing.assert_allclose([q1, q2], inverse_kinematics(arm, r, elbow), rtol=0.0, atol=1e-14)
         np.testing.assert_allclose(kinematics(arm, q1, q2)[:2], r, atol=IK_ATOL)
+
+
+@pytest.mark.parametrize("arm", ARMS.values(), ids=ARMS.keys())
+@pytest.mark.parametrize("elbow", ["up", "down"])
+def test_ik_jacobian_is_ik_and_the_jacobian_at_its_joints(arm, elbow):
+    """ik_jacobian's joints are ik's, and its Jacobian, found from the point by algebra, is kinematics' at those joints."""
+    for r in reachable_targets(arm, N_SAMPLES, np.random.default_rng(SEED + 2)):
+        x, y = float(r[0]), float(r[1])
+        q1, q2, *J = ik_jacobian(arm, x, y, elbow_sign(elbow))
+        assert (q1, q2) == ik(arm, x, y, elbow_sign(elbow))
+        np.testing.assert_allclose(J, kinematics(arm, q1, q2)[2:], rtol=0.0, atol=1e-14 * (arm.l1 + arm.l2))
 
 
 def test_elbow_sign():

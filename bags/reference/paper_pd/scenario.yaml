@@ -1,6 +1,7 @@
 sim_node:
   ros__parameters:
     clock_period: 0.01
+    command_timeout: 0.005
     contact_model: linear
     coulomb_velocity: 0.01
     disturbance_amplitude: [0.5, 0.5]

@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 13105739631
+    nanoseconds: 10809264050
   starting_time:
-    nanoseconds_since_epoch: 1797909156929463234
-  message_count: 71096
+    nanoseconds_since_epoch: 1797954228905947255
+  message_count: 71093
   topics_with_message_count:
     - topic_metadata:
         name: /clock
@@ -64,8 +64,23 @@ rosbag2_bagfile_information:
               sec: 9223372036
               nsec: 854775807
             avoid_ros_namespace_conventions: false
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: volatile
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-      message_count: 52
+      message_count: 40
     - topic_metadata:
         name: /ee_pose
         type: geometry_msgs/msg/PoseStamped
@@ -87,6 +102,28 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
+      message_count: 10000
+    - topic_metadata:
+        name: /force_controller/torque
+        type: sensor_msgs/msg/JointState
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: volatile
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
       message_count: 10000
     - topic_metadata:
         name: /ft_sensor/wrench
@@ -369,31 +406,9 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_e28ce254ca8abc06abf92773b74602cdbf116ed34fbaf294fb9f81da9f318eac
-      message_count: 44
+      message_count: 53
     - topic_metadata:
         name: /force_controller/state
-        type: sensor_msgs/msg/JointState
-        serialization_format: cdr
-        offered_qos_profiles:
-          - history: unknown
-            depth: 0
-            reliability: reliable
-            durability: volatile
-            deadline:
-              sec: 9223372036
-              nsec: 854775807
-            lifespan:
-              sec: 9223372036
-              nsec: 854775807
-            liveliness: automatic
-            liveliness_lease_duration:
-              sec: 9223372036
-              nsec: 854775807
-            avoid_ros_namespace_conventions: false
-        type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-      message_count: 10000
-    - topic_metadata:
-        name: /force_controller/torque
         type: sensor_msgs/msg/JointState
         serialization_format: cdr
         offered_qos_profiles:
@@ -421,9 +436,9 @@ rosbag2_bagfile_information:
   files:
     - path: paper_rbfln_hji_0.mcap
       starting_time:
-        nanoseconds_since_epoch: 1797909156929463234
+        nanoseconds_since_epoch: 1797954228905947255
       duration:
-        nanoseconds: 13105739631
-      message_count: 71096
+        nanoseconds: 10809264050
+      message_count: 71093
   custom_data: ~
   ros_distro: jazzy
