@@ -14,11 +14,12 @@ C is the Christoffel form, so dM/dt - 2C is skew-symmetric. Forward kinematics
 r = [l1 c1 + l2 c12, l1 s1 + l2 s12], J = dr/dq, and the Cartesian (operational-space) terms
 of (2.5): M_r = J^-T M J^-1, C_r = J^-T (C - M J^-1 dJ) J^-1, G_r = J^-T g.
 
-The step functions of the core use the component forms (`trig`, `tool`, `kinematics`, `inertia_terms`,
-`normal_rows`, `ik`, `ik_jacobian`), written on scalars with an Ops of hybrid_force_control.lanes so that they
-run on Python floats for one run and on arrays for a batch. The matrix forms below them
-(`inertia`, `jacobian`, `cartesian_dynamics`, ...) are built from the same components and
-broadcast over leading axes: q of shape (..., 2) gives M of shape (..., 2, 2).
+The step functions of the core use the component forms (`trig`, `tool`, `kinematics`,
+`inertia_terms`, `normal_rows`, `ik`, `ik_jacobian`), written on scalars with an Ops of
+hybrid_force_control.lanes so that they run on Python floats for one run and on arrays for a
+batch. The matrix forms below them (`inertia`, `jacobian`, `cartesian_dynamics`, ...) are built
+from the same components and broadcast over leading axes: q of shape (..., 2) gives M of shape
+(..., 2, 2).
 """
 from __future__ import annotations
 
@@ -52,9 +53,12 @@ class ArmParams:
 
 def trig(q1, q2, ops: Ops = SCALAR) -> tuple:
     """(s1, c1, s12, c12, s2, c2): sines and cosines of q1, q1 + q2 and q2."""
-    s1, c1 = ops.sin(q1), ops.cos(q1)
     q12 = q1 + q2
-    s12, c12 = ops.sin(q12), ops.cos(q12)
+    return with_q2(ops.sin(q1), ops.cos(q1), ops.sin(q12), ops.cos(q12))
+
+
+def with_q2(s1, c1, s12, c12) -> tuple:
+    """(s1, c1, s12, c12, s2, c2) of `trig`, from the sines and cosines of q1 and q1 + q2."""
     return s1, c1, s12, c12, s12 * c1 - c12 * s1, c12 * c1 + s12 * s1
 
 
@@ -89,15 +93,16 @@ def gravity_terms(p: ArmParams, c1, c12) -> tuple:
     return p.gravity * (p.m1 + p.m2) * p.l1 * c1 + g2, g2
 
 
-def normal_rows(p: ArmParams, q1, q2, dq1, dq2, ops: Ops = SCALAR) -> tuple:
+def normal_rows(p: ArmParams, q1, q2, dq1, dq2, ops: Ops = SCALAR, sines: tuple | None = None) -> tuple:
     """The normal (x) rows of (2.5) and the Jacobian, without forming a matrix.
 
     Returns (mr0, mr1, cr0, cr1, g_r, J, u) with [mr0, mr1] = n^T M_r, [cr0, cr1] = n^T C_r,
     g_r = n^T G_r for n = [1, 0], J = (j00, j01, j10, j11) and u = J^-1 n = (u0, u1), so that
     u . tau = n^T J^-T tau is the normal force of a joint torque tau. With a = M u:
     n^T M_r = a^T J^-1, n^T C_r = (u^T C - n^T M_r dJ) J^-1, g_r = u . g.
+    sines, if given, is (s1, c1, s12, c12) of q, already computed (Measurement.sines).
     """
-    s1, c1, s12, c12, s2, c2 = trig(q1, q2, ops)
+    s1, c1, s12, c12, s2, c2 = trig(q1, q2, ops) if sines is None else with_q2(*sines)
     _, _, j00, j01, j10, j11 = tool(p, s1, c1, s12, c12)
     det = j00 * j11 - j01 * j10
     i00, i01, i10, i11 = j11 / det, -j01 / det, -j10 / det, j00 / det  # J^-1

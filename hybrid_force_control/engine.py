@@ -80,11 +80,13 @@ class ClosedLoop:
 
     def command(self) -> tuple:
         """Measure, both loops, mix; (measurement, t, tau_p, tau_f, tau, force state). The plant
-        has not moved: step() applies tau, a study of late commands (benchmarks/latency.py) another."""
+        has not moved: step() applies tau, a study of late commands (benchmarks/latency.py) another.
+        Both loops take the sines and cosines of q that the sensors computed, where each node of
+        the graph computes them from the q it receives: the same values, computed once."""
         m = self.sim.measure()
         t = ns_to_s(m.t_ns)
-        tau_p = self.position.step(t, m.q, m.dq)
-        tau_f = self.force.torque(t, m.q, m.dq, m.f, m.tau)
+        tau_p = self.position.step(t, m.q, m.dq, m.sines)
+        tau_f = self.force.torque(t, m.q, m.dq, m.f, m.tau, m.sines)
         return m, t, tau_p, tau_f, self.mixer.step(t, tau_p, tau_f), self.force.adapt()
 
     def step(self) -> tuple:

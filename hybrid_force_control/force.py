@@ -65,7 +65,7 @@ from typing import NamedTuple
 
 import math
 
-from hybrid_force_control.arm import ArmParams, kinematics, normal_rows
+from hybrid_force_control.arm import ArmParams, kinematics, normal_rows, tool
 from hybrid_force_control.lanes import SCALAR, Ops
 from hybrid_force_control.params import ConfigError, param
 from hybrid_force_control.rbfln import RanParams, Rbfln
@@ -153,15 +153,16 @@ class ForceController:
         self.gain_w = config.gain_w if adaptive else 0.0
         self.gain_v = config.gain_v if adaptive else 0.0
 
-    def step(self, t: float, q: tuple, dq: tuple, f: tuple, tau: tuple | None = None) -> tuple[tuple, ForceState]:
+    def step(self, t: float, q: tuple, dq: tuple, f: tuple, tau: tuple | None = None, sines: tuple | None = None) -> tuple[tuple, ForceState]:
         """torque(), then adapt(): tau_f and the loop's signals for one period (arguments as torque())."""
-        return self.torque(t, q, dq, f, tau), self.adapt()
+        return self.torque(t, q, dq, f, tau, sines), self.adapt()
 
-    def torque(self, t: float, q: tuple, dq: tuple, f: tuple, tau: tuple | None = None) -> tuple:
+    def torque(self, t: float, q: tuple, dq: tuple, f: tuple, tau: tuple | None = None, sines: tuple | None = None) -> tuple:
         """tau_f = (tau1, tau2), N m, for time t (s), q = (q1, q2), rad, dq, rad/s, the measured
         wrench on the wall f = (f_x, f_y), N, and the joint torque the plant applied over the
         last period, tau, N m (the effort of /joint_states; None where the state carries none,
-        and the network's error then takes this loop's last U as applied).
+        and the network's error then takes this loop's last U as applied); sines, if given, is
+        (sin q1, cos q1, sin(q1 + q2), cos(q1 + q2)), already computed (Measurement.sines).
 
         adapt() must follow before the next call: it runs the network's learning, growth and
         pruning for this period, which do not change this period's torque, so that a node can
@@ -173,9 +174,9 @@ class ForceController:
         (q1, q2), (v1, v2) = q, dq
         pd, guarded = self.pd, self.guarded
         if pd and not guarded:  # the law needs J only, not the normal rows of (2.5)
-            _, _, j00, j01, j10, j11 = kinematics(self.arm, q1, q2, ops)
+            _, _, j00, j01, j10, j11 = kinematics(self.arm, q1, q2, ops) if sines is None else tool(self.arm, *sines)
         else:
-            mr0, mr1, cr0, cr1, g_r, (j00, j01, j10, j11), u = normal_rows(self.arm, q1, q2, v1, v2, ops)
+            mr0, mr1, cr0, cr1, g_r, (j00, j01, j10, j11), u = normal_rows(self.arm, q1, q2, v1, v2, ops, sines)
         dx, dy = j00 * v1 + j01 * v2, j10 * v1 + j11 * v2
         f_n = f[0]
         if c.wrench_cutoff_hz > 0.0 and self.f_filtered is not None:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hybrid_force_control.arm import ArmParams, clamp_to_reach, elbow_sign, ik_jacobian, kinematics
+from hybrid_force_control.arm import ArmParams, clamp_to_reach, elbow_sign, ik_jacobian, kinematics, tool
 from hybrid_force_control.lanes import SCALAR, Ops
 from hybrid_force_control.params import ConfigError, param
 
@@ -75,12 +75,13 @@ class PositionController:
         c = self.config
         return (self.x_d, c.y_d0 + c.y_d_rate * t), (0.0, c.y_d_rate)
 
-    def step(self, t: float, q: tuple, dq: tuple) -> tuple:
-        """tau_p = (tau1, tau2), N m, for time t (s), joint angles q = (q1, q2), rad and rates dq, rad/s."""
+    def step(self, t: float, q: tuple, dq: tuple, sines: tuple | None = None) -> tuple:
+        """tau_p = (tau1, tau2), N m, for time t (s), joint angles q = (q1, q2), rad and rates dq, rad/s;
+        sines, if given, is (sin q1, cos q1, sin(q1 + q2), cos(q1 + q2)), already computed (Measurement.sines)."""
         ops, arm = self.ops, self.arm
         (q1, q2), (v1, v2) = q, dq
         (x_d, y_d), (dx_d, dy_d) = self.desired(t)
-        x, _, j00, j01, j10, j11 = kinematics(arm, q1, q2, ops)
+        x, _, j00, j01, j10, j11 = kinematics(arm, q1, q2, ops) if sines is None else tool(arm, *sines)
         if self.config.selection:  # the normal axis is the force loop's: no x error for the PD
             x_d, dx_d = x, j00 * v1 + j01 * v2
         x_d, y_d = clamp_to_reach(arm, x_d, y_d, ops)  # a path beyond the arm's reach: its nearest reachable point

@@ -87,7 +87,7 @@ def disturbance_torque(d: DisturbanceParams, dq1, dq2, t: float, ops: Ops = SCAL
 class Dynamics(NamedTuple):
     """The plant's sensors, right-hand side and integrator, with its numbers bound (see dynamics())."""
 
-    measure: Callable  # (q1, q2, dq1, dq2) -> ((x, y), (f_x, f_y)): tool position, m, and the wrench on the wall, N
+    measure: Callable  # (q1, q2, dq1, dq2) -> ((x, y), (f_x, f_y), (s1, c1, s12, c12)): tool position, m, the wrench on the wall, N, and the sines and cosines of q1 and q1 + q2 that gave them
     acceleration: Callable  # (q1, q2, dq1, dq2, tau1, tau2, t) -> (ddq1, ddq2)
     step: Callable  # (q1, q2, dq1, dq2, tau1, tau2, t, dt, substeps) -> ((q1, q2), (dq1, dq2))
 
@@ -134,7 +134,7 @@ def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
         else:  # the damping takes dx = J00 dq1 + J01 dq2, J00 = -c - d, J01 = -d
             fx = where(pen > 0.0, maximum(k_e * pen + b_e * ((-c - d) * dq1 + (-d) * dq2), 0.0), 0.0 * pen)
         fy = mu * maximum(fx, 0.0) * tanh(dy / v_f) if friction else 0.0 * dy
-        return (x, c + d), (fx, fy)
+        return (x, c + d), (fx, fy), (s1, c1, s12, c12)
 
     def acceleration(q1, q2, dq1, dq2, tau1, tau2, t):
         s1, c1 = sin(q1), cos(q1)
@@ -194,7 +194,7 @@ def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
 
 def measure(plant: Plant, q1, q2, dq1, dq2, ops: Ops = SCALAR) -> tuple:
     """((x, y), (f_x, f_y)): tool position, m, and the wrench on the wall, N, as a sensor reads them."""
-    return dynamics(plant, ops).measure(q1, q2, dq1, dq2)
+    return dynamics(plant, ops).measure(q1, q2, dq1, dq2)[:2]
 
 
 def acceleration(plant: Plant, q: tuple, dq: tuple, tau: tuple, t: float) -> tuple:

@@ -91,6 +91,7 @@ class Measurement(NamedTuple):
     r: tuple  # (x, y) m, tool position
     f: tuple  # (f_x, f_y) N, force of the tool on the wall
     tau: tuple  # (tau1, tau2) N m, torque applied over the previous period
+    sines: tuple  # (sin q1, cos q1, sin(q1 + q2), cos(q1 + q2)), which the engine hands the controllers
 
 
 def start_joints(arm: ArmParams, sim: SimParams, ops: Ops = SCALAR, lanes: int | None = None) -> tuple:
@@ -140,8 +141,8 @@ class Simulator:
         self._dynamics = dynamics(plant, self.ops)
 
     def measure(self) -> Measurement:
-        r, f = self._dynamics.measure(*self.q, *self.dq)
-        return Measurement(self.t_ns, self.q, self.dq, r, f, self.tau)
+        r, f, sines = self._dynamics.measure(*self.q, *self.dq)
+        return Measurement(self.t_ns, self.q, self.dq, r, f, self.tau, sines)
 
     def advance(self, tau: tuple) -> None:
         """Integrate one period under tau = (tau1, tau2), N m, saturated at torque_limit and held constant.

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from hybrid_force_control.config import load_scenario
-from hybrid_force_control.engine import PROGRESS_EVERY, Run, run, signals
+from hybrid_force_control.arm import trig
+from hybrid_force_control.engine import PROGRESS_EVERY, ClosedLoop, Run, run, signals
 from hybrid_force_control.metrics import compute
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -164,6 +165,21 @@ def test_run_has_one_row_per_period_with_documented_shapes():
     np.testing.assert_allclose(r.r_d[:, 1], sc.position.y_d0 + sc.position.y_d_rate * r.t, rtol=1e-15)
     np.testing.assert_allclose(r.e_f, r.f[:, 0] - sc.force.f_d, rtol=1e-15, atol=1e-15)
     assert r.n_units.max() > 0
+
+
+@pytest.mark.parametrize("name", ["paper_pd", "paper_rbfln_hji", "wall_unilateral_rbfln_hji"])
+def test_the_loops_given_the_sensors_sines_compute_what_they_compute_from_q(name):
+    """ClosedLoop hands both loops the sines and cosines of q from the sensors; a second pair of controllers
+    that gets q alone, as a node does, answers every step with the same torques and signals, bit for bit."""
+    sc = short(name, 0.3)
+    loop = ClosedLoop.of(sc)
+    twin = ClosedLoop.of(sc)
+    for _ in range(sc.sim.steps):
+        m, t, tau_p, tau_f, tau, state = loop.step()
+        assert m.sines == trig(*m.q)[:4]
+        assert twin.position.step(t, m.q, m.dq) == tau_p
+        assert twin.force.torque(t, m.q, m.dq, m.f, m.tau) == tau_f
+        assert twin.force.adapt() == state
 
 
 def test_a_run_of_no_steps_is_empty():
