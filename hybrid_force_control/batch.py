@@ -36,8 +36,11 @@ from sim_node.simulator import Simulator
 def stack(items: Sequence) -> SimpleNamespace:
     """Dataclass instances of one type as one namespace: a number field that differs between the
     items becomes an array over them, a tuple of numbers a tuple of arrays; a number that is the
-    same in all stays a float (so its arithmetic costs a float's, not an array's), and a text or
-    flag field must be the same in all."""
+    same in all stays a float, and a text or flag field must be the same in all. A float keeps
+    the work on floats alone at a float's cost (the constants dynamics() binds, sin(omega t) of
+    the scalar time); beside a lane array it costs numpy 2.4 about 0.3 µs more a call than an
+    array or a 0-d array would (0-d arrays would save 0.6 % of the instructions of a batched
+    step; not taken, as they are mutable where a float is not)."""
     out = {}
     for f in dataclasses.fields(items[0]):
         values = [getattr(item, f.name) for item in items]
