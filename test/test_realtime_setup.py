@@ -119,6 +119,12 @@ def test_lockstep_says_nothing_of_transports():
     assert child("lockstep", 0, env=LOCALHOST)["logged"] == []
 
 
+@pytest.mark.parametrize("interval_dt, missed", [(1.0, 0), (0.3, 0), (1.5, 0), (1.6, 1), (2.4, 1), (2.6, 2), (333.2, 332)])
+def test_missed_periods_counts_every_deadline_a_stall_skipped(interval_dt, missed):
+    dt_ns = 1_000_000
+    assert missed_periods(round(interval_dt * dt_ns), dt_ns) == missed
+
+
 @pytest.mark.skipif(os.geteuid() != 0, reason="dropping to an unprivileged user needs root")
 @pytest.mark.parametrize("mode, level", [("realtime", "warn"), ("lockstep", "info")])
 def test_refused_priority_is_said_and_the_run_goes_on(mode, level):
