@@ -61,11 +61,6 @@ def restore_environment(saved: dict[str, str | None]) -> None:
             os.environ[k] = v
 
 
-def run_environment(mode: str) -> dict[str, str]:
-    """The environment of a run's processes: ros_environment() and mode_environment(mode)."""
-    return {**ros_environment(), **mode_environment(mode)}
-
-
 def stop_processes(procs: Sequence[subprocess.Popen], sig: int = signal.SIGINT, timeout: float = STOP_TIMEOUT_S) -> list[int]:
     """Send sig to every process still running, in order; wait for all of them together for
     up to timeout s; return their exit codes.
@@ -229,10 +224,11 @@ def run_graph(
     result = GraphRun(bag=bag, logs=logs)
     started = time.monotonic()
     overrides = overrides or {}
-    env = run_environment(mode)
-    # This process's own participant (the monitor's) takes the mode's variables too, as its
-    # processes do, so that in real time no participant of the run maps a shared-memory port.
+    # The mode's variables go into this process's environment, for its own participant (the
+    # monitor's) and, through ros_environment(), for the processes it starts: in real time no
+    # participant of the run maps a shared-memory port.
     saved_environment = set_environment(mode_environment(mode))
+    env = ros_environment()
     context = rclpy.Context()
     try:
         # No rclpy signal handlers here: Ctrl-C must raise KeyboardInterrupt so the nodes get stopped.
