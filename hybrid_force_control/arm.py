@@ -129,18 +129,20 @@ def normal_rows(p: ArmParams, q1, q2, dq1, dq2, ops: Ops = SCALAR, sines: tuple 
     return mr0, mr1, r0 * i00 + r1 * i10, r0 * i01 + r1 * i11, g_r, (j00, j01, j10, j11), (i00, i10)
 
 
-def _cos_q2(p: ArmParams, x, y):
-    """cos q2 that puts the tool at distance |(x, y)| (law of cosines); |.| > 1 out of reach."""
-    return (x * x + y * y - p.l1 * p.l1 - p.l2 * p.l2) / (2.0 * p.l1 * p.l2)
+def _cos_q2(p: ArmParams, r2):
+    """cos q2 that puts the tool at squared distance r2 = x^2 + y^2 (law of cosines); |.| > 1 out of reach."""
+    return (r2 - p.l1 * p.l1 - p.l2 * p.l2) / (2.0 * p.l1 * p.l2)
 
 
 def _ik(p: ArmParams, x, y, elbow_sign: float, ops: Ops) -> tuple:
-    """(q1, q2, a, b) of ik, with (a, b) = (l1 + l2 cos q2, l2 sin q2): the tool in the frame of link 1."""
-    c2 = _cos_q2(p, x, y)
+    """(q1, q2, a, b, r2) of ik, with (a, b) = (l1 + l2 cos q2, l2 sin q2), the tool in the frame
+    of link 1, and r2 = x^2 + y^2."""
+    r2 = x * x + y * y
+    c2 = _cos_q2(p, r2)
     if ops is SCALAR and abs(c2) > 1.0:
         raise ValueError(f"target {[x, y]} is out of the arm's reach")
     a, b = p.l1 + p.l2 * c2, p.l2 * elbow_sign * ops.sqrt((1.0 - c2) * (1.0 + c2))  # sin q2 from cos q2, on q2's branch
-    return ops.atan2(y, x) - ops.atan2(b, a), elbow_sign * ops.acos(c2), a, b
+    return ops.atan2(y, x) - ops.atan2(b, a), elbow_sign * ops.acos(c2), a, b, r2
 
 
 def ik(p: ArmParams, x, y, elbow_sign: float, ops: Ops = SCALAR) -> tuple:
@@ -159,8 +161,7 @@ def ik_jacobian(p: ArmParams, x, y, elbow_sign: float, ops: Ops = SCALAR) -> tup
     cos q1 = (x a + y b) / r^2, sin q1 = (y a - x b) / r^2, and link 2 spans
     (l2 cos(q1 + q2), l2 sin(q1 + q2)) = (x - l1 cos q1, y - l1 sin q1); see `tool`.
     """
-    q1, q2, a, b = _ik(p, x, y, elbow_sign, ops)
-    r2 = x * x + y * y
+    q1, q2, a, b, r2 = _ik(p, x, y, elbow_sign, ops)
     c1, s1 = (x * a + y * b) / r2, (y * a - x * b) / r2
     return q1, q2, -y, p.l1 * s1 - y, x, x - p.l1 * c1
 
@@ -250,7 +251,7 @@ def inverse_kinematics(p: ArmParams, r: np.ndarray, elbow: str = "up") -> np.nda
     sign = elbow_sign(elbow)
     r = np.asarray(r, dtype=float)
     x, y = r[..., 0], r[..., 1]
-    if np.any(np.abs(_cos_q2(p, x, y)) > 1.0):
+    if np.any(np.abs(_cos_q2(p, x * x + y * y)) > 1.0):
         raise ValueError(f"target {r.tolist()} is out of the arm's reach")
     return vec2(*ik(p, x, y, sign, VECTOR))
 
