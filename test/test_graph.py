@@ -290,11 +290,17 @@ def test_a_run_whose_recorder_fell_behind_says_what_the_bag_lacks(tmp_path):
     if warning:
         lost = {topic: int(n) for topic, n in (item.rsplit(" ", 1) for item in warning[2].split(", "))}
         assert sum(lost.values()) == int(warning[1])
-        # a state the sim published again, after a command that came late in the stall, is answered again on every step topic
+        # A state the sim published again, after a command that came late in the stall, goes out again on the sim's
+        # state topics; /clock goes out again only on a step of its period, and a node answers the state again only if
+        # it had answered it already (from its cache), once otherwise.
         again = re.search(r"(\d+) state\(s\) were published again", sim_log.read_text())
+        extra = int(again[1]) if again else 0
         for topic, n in lost.items():
-            published = count_of(topic, steps) + (int(again[1]) if again and topic != m.TOPIC_CLOCK else 0)
-            assert n > 0 and recorded[topic] + n == published, (topic, recorded[topic], n, published)
+            sent, lo = recorded[topic] + n, count_of(topic, steps)
+            hi = lo + extra
+            if topic in (m.TOPIC_JOINT_STATES, m.TOPIC_WRENCH, m.TOPIC_EE_POSE):
+                lo = hi
+            assert n > 0 and lo <= sent <= hi, (topic, recorded[topic], n, lo, hi)
 
 
 def test_graph_run_stops_where_the_state_leaves_the_guards_range(tmp_path):
