@@ -90,9 +90,9 @@ class ClosedLoop:
         return m, t, tau_p, tau_f, self.mixer.step(t, tau_p, tau_f), self.force.adapt()
 
     def step(self) -> tuple:
-        """command(), then integrate the period under its tau."""
+        """command(), then integrate the period under its tau (from the sensors' sines, as the loops)."""
         out = self.command()
-        self.sim.advance(out[4])
+        self.sim.advance(out[4], out[0].sines)
         return out
 
 

@@ -89,7 +89,7 @@ class Dynamics(NamedTuple):
 
     measure: Callable  # (q1, q2, dq1, dq2) -> ((x, y), (f_x, f_y), (s1, c1, s12, c12)): tool position, m, the wrench on the wall, N, and the sines and cosines of q1 and q1 + q2 that gave them
     acceleration: Callable  # (q1, q2, dq1, dq2, tau1, tau2, t) -> (ddq1, ddq2)
-    step: Callable  # (q1, q2, dq1, dq2, tau1, tau2, t, dt, substeps) -> ((q1, q2), (dq1, dq2))
+    step: Callable  # (q1, q2, dq1, dq2, tau1, tau2, t, dt, substeps, sines=None) -> ((q1, q2), (dq1, dq2)); sines as measure() returns them
 
 
 def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
@@ -136,9 +136,9 @@ def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
         fy = mu * maximum(fx, 0.0) * tanh(dy / v_f) if friction else 0.0 * dy
         return (x, c + d), (fx, fy), (s1, c1, s12, c12)
 
-    def acceleration(q1, q2, dq1, dq2, tau1, tau2, t):
-        s1, c1 = sin(q1), cos(q1)
-        s12, c12 = sin(q1 + q2), cos(q1 + q2)
+    def rhs(s1, c1, s12, c12, dq1, dq2, tau1, tau2, wave):
+        """(ddq1, ddq2) from the sines and cosines of q1 and q1 + q2 (q enters through them only)
+        and wave = sin(omega_t t), the disturbance's phase at the stage's time."""
         s2, c2 = s12 * c1 - c12 * s1, c12 * c1 + s12 * s1
         # tool and Jacobian (arm.tool)
         a, b = l1 * c1, l2 * c12
@@ -157,7 +157,6 @@ def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
         else:
             jf1, jf2 = j00 * fx, j01 * fx
         # omega (disturbance_torque)
-        wave = sin(omega_t * t)
         w1 = neg_b1 * dq1 - fc1 * tanh(dq1 / v_c) + a1 * wave
         w2 = neg_b2 * dq2 - fc2 * tanh(dq2 / v_c) + a2 * wave
         # C dq, g (arm.coriolis_h, arm.gravity_terms)
@@ -173,18 +172,37 @@ def dynamics(plant: Plant, ops: Ops = SCALAR) -> Dynamics:
         det = m11 * m2l2l2 - m12 * m12
         return (m2l2l2 * rhs1 - m12 * rhs2) / det, (m11 * rhs2 - m12 * rhs1) / det
 
-    def step(q1, q2, v1, v2, u1, u2, t, dt, substeps=1):
+    def acceleration(q1, q2, dq1, dq2, tau1, tau2, t):
+        q12 = q1 + q2
+        return rhs(sin(q1), cos(q1), sin(q12), cos(q12), dq1, dq2, tau1, tau2, sin(omega_t * t))
+
+    def step(q1, q2, v1, v2, u1, u2, t, dt, substeps=1, sines=None):
+        """substeps classical RK4 steps; sines, if given, is measure()'s of (q1, q2), for the
+        first stage. Each stage's sines are taken where it is called, not in a function of its
+        own: on floats a call costs as much as a few of the operations."""
         h = dt / substeps
         hh, h6 = 0.5 * h, h / 6.0
         for i in range(substeps):
             ti = t + i * h
-            a1, a2 = acceleration(q1, q2, v1, v2, u1, u2, ti)
+            wave = sin(omega_t * ti)
+            if i or sines is None:
+                p12 = q1 + q2
+                a1, a2 = rhs(sin(q1), cos(q1), sin(p12), cos(p12), v1, v2, u1, u2, wave)
+            else:
+                a1, a2 = rhs(*sines, v1, v2, u1, u2, wave)
+            wave = sin(omega_t * (ti + hh))  # the second and third stages' time
             bv1, bv2 = v1 + hh * a1, v2 + hh * a2
-            b1, b2 = acceleration(q1 + hh * v1, q2 + hh * v2, bv1, bv2, u1, u2, ti + hh)
+            p1, p2 = q1 + hh * v1, q2 + hh * v2
+            p12 = p1 + p2
+            b1, b2 = rhs(sin(p1), cos(p1), sin(p12), cos(p12), bv1, bv2, u1, u2, wave)
             cv1, cv2 = v1 + hh * b1, v2 + hh * b2
-            c1, c2 = acceleration(q1 + hh * bv1, q2 + hh * bv2, cv1, cv2, u1, u2, ti + hh)
+            p1, p2 = q1 + hh * bv1, q2 + hh * bv2
+            p12 = p1 + p2
+            c1, c2 = rhs(sin(p1), cos(p1), sin(p12), cos(p12), cv1, cv2, u1, u2, wave)
             dv1, dv2 = v1 + h * c1, v2 + h * c2
-            d1, d2 = acceleration(q1 + h * cv1, q2 + h * cv2, dv1, dv2, u1, u2, ti + h)
+            p1, p2 = q1 + h * cv1, q2 + h * cv2
+            p12 = p1 + p2
+            d1, d2 = rhs(sin(p1), cos(p1), sin(p12), cos(p12), dv1, dv2, u1, u2, sin(omega_t * (ti + h)))
             q1, q2 = q1 + h6 * (v1 + 2.0 * bv1 + 2.0 * cv1 + dv1), q2 + h6 * (v2 + 2.0 * bv2 + 2.0 * cv2 + dv2)
             v1, v2 = v1 + h6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1), v2 + h6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
         return (q1, q2), (v1, v2)

@@ -144,8 +144,9 @@ class Simulator:
         r, f, sines = self._dynamics.measure(*self.q, *self.dq)
         return Measurement(self.t_ns, self.q, self.dq, r, f, self.tau, sines)
 
-    def advance(self, tau: tuple) -> None:
+    def advance(self, tau: tuple, sines: tuple | None = None) -> None:
         """Integrate one period under tau = (tau1, tau2), N m, saturated at torque_limit and held constant.
+        sines, if given, are those of measure() at the present state, for the integrator's first stage.
 
         Raises PlantDiverged, leaving the state as it was, for a non-finite torque or a step
         whose result is not finite (one run; a batch lets such lanes turn NaN), and its subclass
@@ -161,7 +162,7 @@ class Simulator:
             raise PlantDiverged(f"refusing to integrate a non-finite torque {[float(u1), float(u2)]}", t)
         tau = (clip(ops, u1, -l1, l1), clip(ops, u2, -l2, l2))
         try:
-            q, dq = self._dynamics.step(*self.q, *self.dq, *tau, t, self._dt, sim.substeps)
+            q, dq = self._dynamics.step(*self.q, *self.dq, *tau, t, self._dt, sim.substeps, sines)
         except (ValueError, OverflowError):  # on floats, math.sin of an RK4 stage that overflowed to inf raises
             q, dq = (math.nan, math.nan), (math.nan, math.nan)
         if scalar and not (isfinite(q[0]) and isfinite(q[1]) and isfinite(dq[0]) and isfinite(dq[1])):

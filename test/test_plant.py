@@ -330,6 +330,22 @@ def test_step_is_classical_rk4(name, substeps):
         np.testing.assert_allclose(dq_new, dq_ref, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(dq_ref).max()))
 
 
+@pytest.mark.parametrize("name", DYNAMICS_PLANTS)
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_step_from_the_sensors_sines_is_the_same_step(name, substeps):
+    """step() given measure()'s sines of q (the engine's way) computes the step it computes from q
+    alone, bit for bit; and it does use them: the sines of another q give another step."""
+    plant = DYNAMICS_PLANTS[name]
+    d = dynamics(plant)
+    for q, dq in near_wall_states(plant.arm, 6, _drng):
+        tau, t = tuple(_drng.uniform(-20.0, 20.0, 2).tolist()), float(_drng.uniform(0.0, 10.0))
+        q, dq = tuple(q.tolist()), tuple(dq.tolist())
+        sines = d.measure(*q, *dq)[2]
+        assert d.step(*q, *dq, *tau, t, 1e-3, substeps, sines) == d.step(*q, *dq, *tau, t, 1e-3, substeps)
+        other = d.measure(q[0], q[1] + 0.1, *dq)[2]  # q2 moves M and C in every plant, q1 only with gravity or the wall
+        assert d.step(*q, *dq, *tau, t, 1e-3, substeps, other) != d.step(*q, *dq, *tau, t, 1e-3, substeps)
+
+
 def test_vector_dynamics_steps_each_lane_as_its_own_plant():
     """dynamics(stacked plants, VECTOR) steps every lane as dynamics(plant) does on floats, over a stretch of steps."""
     base = DYNAMICS_PLANTS["unilateral_damped"]
