@@ -51,6 +51,7 @@ import numpy as np
 from hybrid_force_control import messages as m
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import NODES, check_groups, last_error
+from hybrid_force_control.lanes import dispatch
 from hybrid_force_control.timebase import NO_SHARED_MEMORY, PacingParams, deadline_misses
 
 import callbacks  # benchmarks/callbacks.py, flood.py, installed.py and instructions.py: this script's directory is on the path
@@ -82,7 +83,7 @@ def machine() -> str:
         cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}, {platform.system()} {platform.release()}"
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {dispatch()}, {platform.system()} {platform.release()}"
 
 
 def float_op_s() -> float:
@@ -162,7 +163,7 @@ def batched(n: int) -> dict:
     workers, lanes = batch_lanes(n)
     op = numpy_op_s(lanes)
     t0 = time.perf_counter()
-    results = sweep.run_sweep({"paper_rbfln_hji": base}, sweep.Ranges(), n, 0, lanes, workers=workers)
+    results, _ = sweep.run_sweep({"paper_rbfln_hji": base}, sweep.Ranges(), n, 0, lanes, workers=workers)
     wall = time.perf_counter() - t0
     rows = results["paper_rbfln_hji"]
     step = wall / base.sim.steps  # the processes step their batches side by side

@@ -58,6 +58,29 @@ VECTOR = Ops(
 )
 
 
+# VECTOR's functions whose float64 results are not exactly rounded, so that numpy's SIMD targets
+# may round them differently: the rest (abs, maximum, minimum, sqrt, where) are exact everywhere.
+INEXACT = ("sin", "cos", "tanh", "exp", "acos", "atan2", "hypot")
+
+
+def dispatch() -> str:
+    """numpy's version and the SIMD target its runtime dispatch runs each of VECTOR's inexact
+    functions on, for float64 on this CPU, e.g. "numpy 2.4.6 (arccos, ..., tanh on X86_V4;
+    hypot on baseline)". X86_V3 is AVX2, X86_V4 AVX-512, "baseline" the loop built for every CPU
+    the wheel supports. The targets round differently in the last bits, so a batch lane's
+    numbers, and with them a sweep's borderline runs, can differ between two CPUs (README "Monte
+    Carlo robustness sweep")."""
+    from numpy.lib.introspect import opt_func_info
+
+    names = sorted({getattr(VECTOR, name).__name__ for name in INEXACT})
+    info = opt_func_info(func_name="^(" + "|".join(names) + ")$", signature="float64")
+    by_target: dict[str, list[str]] = {}
+    for name in names:
+        target = next((loop["current"] for types, loop in info.get(name, {}).items() if set(types) == {"d"}), "baseline")
+        by_target.setdefault("baseline" if target.startswith("baseline") else target, []).append(name)
+    return f"numpy {np.__version__} (" + "; ".join(f"{', '.join(fs)} on {target}" for target, fs in by_target.items()) + ")"
+
+
 def clip(ops: Ops, x, lo, hi):
     """x limited to [lo, hi]."""
     if ops is SCALAR:

@@ -12,7 +12,9 @@ or on which worker runs them:
 Every controller config sees the same draws. The runs go in chunks, each chunk one batch of the
 batched engine (hybrid_force_control.batch); the chunks run on a local process pool with one
 worker per core, or with --scheduler on an existing Dask distributed cluster. Both paths call
-run_chunk, so they give the same numbers.
+run_chunk, so they give the same numbers on workers whose numpy runs its elementary functions
+on the same SIMD targets (lanes.dispatch, which summary.json records for the workers); the
+sweep notes workers that do not, whose last bits, and with them a borderline run, may differ.
 
 A run converges when its force settles: |f - f_d| stays within 5 % of f_d up to the end
 (metrics.settling_time_s is not None) and nothing diverged.
@@ -36,6 +38,7 @@ import numpy as np
 from hybrid_force_control.batch import run_batch
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.engine import Scenario
+from hybrid_force_control.lanes import dispatch
 from hybrid_force_control.params import ConfigError, check_value, output_dir
 
 DEFAULT_CONFIGS = ("config/paper_pd.yaml", "config/paper_rbfln_hji.yaml", "config/paper_rbfln_hji_adaptive.yaml")
@@ -134,16 +137,25 @@ class Bar:
         self.stream.flush()
 
 
+def chunk_task(base: Scenario, ranges: Ranges, seed: int, indices: Sequence[int]) -> tuple[list[dict], str]:
+    """run_chunk's rows, and the numpy dispatch of the worker that ran them (lanes.dispatch)."""
+    return run_chunk(base, ranges, seed, indices), dispatch()
+
+
 def run_sweep(
     bases: dict[str, Scenario], ranges: Ranges, runs: int, seed: int, chunk: int,
     workers: int | None = None, scheduler: str | None = None, bar: Bar | None = None,
-) -> dict[str, list[dict]]:
-    """Rows per controller label, sorted by run index; on local processes, or on a Dask cluster."""
+) -> tuple[dict[str, list[dict]], list[str]]:
+    """(rows per controller label, sorted by run index; the distinct numpy dispatches of the
+    workers that ran them), on local processes or on a Dask cluster."""
     tasks = [(label, idx) for label in bases for idx in chunks(runs, chunk)]
     out: dict[str, list[dict]] = {label: [] for label in bases}
+    seen: set[str] = set()
 
-    def collect(label: str, rows: list[dict]) -> None:
+    def collect(label: str, result: tuple[list[dict], str]) -> None:
+        rows, numpy_dispatch = result
         out[label].extend(rows)
+        seen.add(numpy_dispatch)
         if bar is not None:
             bar.add(len(rows))
 
@@ -153,15 +165,15 @@ def run_sweep(
         except ImportError as exc:
             raise ConfigError("--scheduler needs Dask distributed: pip install 'dask[distributed]'") from exc
         with Client(scheduler, timeout="30s") as client:
-            futures = {client.submit(run_chunk, bases[label], ranges, seed, list(idx), pure=False): label for label, idx in tasks}
+            futures = {client.submit(chunk_task, bases[label], ranges, seed, list(idx), pure=False): label for label, idx in tasks}
             for future in as_completed(futures):
                 collect(futures[future], future.result())
     else:
         with concurrent.futures.ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
-            futures = {pool.submit(run_chunk, bases[label], ranges, seed, list(idx)): label for label, idx in tasks}
+            futures = {pool.submit(chunk_task, bases[label], ranges, seed, list(idx)): label for label, idx in tasks}
             for future in concurrent.futures.as_completed(futures):
                 collect(futures[future], future.result())
-    return {label: sorted(rows, key=lambda r: r["run"]) for label, rows in out.items()}
+    return {label: sorted(rows, key=lambda r: r["run"]) for label, rows in out.items()}, sorted(seen)
 
 
 def summary(results: dict[str, list[dict]]) -> list[dict]:
@@ -307,10 +319,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     chunk = args.chunk or min(MAX_CHUNK, math.ceil(args.runs / workers))  # one batch per worker and controller
     bar = Bar(args.runs * len(bases), enabled=sys.stderr.isatty())
     t0 = time.monotonic()
-    results = run_sweep(bases, ranges, args.runs, args.seed, chunk, workers=workers, scheduler=args.scheduler, bar=bar)
+    results, numpy_dispatch = run_sweep(bases, ranges, args.runs, args.seed, chunk, workers=workers, scheduler=args.scheduler, bar=bar)
     wall = time.monotonic() - t0
     meta = {"configs": list(args.configs), "runs": args.runs, "seed": args.seed, "ranges": dataclasses.asdict(ranges),
-            "scheduler": args.scheduler or f"local, {workers} processes", "chunk": chunk, "wall_s": wall}
+            "scheduler": args.scheduler or f"local, {workers} processes", "chunk": chunk, "wall_s": wall, "numpy": numpy_dispatch}
+    if numpy_dispatch != [dispatch()]:
+        print(f"hfc: note: the workers' numpy ({' | '.join(numpy_dispatch)}) is not this machine's ({dispatch()}): "
+              "its elementary functions round differently, so these runs may differ from a local sweep's in the last bits, "
+              "and a borderline run's convergence with them", file=sys.stderr)
     files = write_outputs(results, out, meta)
     print(format_summary(summary(results)))
     print(f"\n{sum(len(r) for r in results.values())} runs in {wall:.1f} s ({meta['scheduler']}); wrote {', '.join(str(f) for f in files)}")

@@ -1,4 +1,5 @@
 """`hfc sweep`: draws, local process pool, a real Dask scheduler and worker on loopback, outputs."""
+import contextlib
 import csv
 import json
 import os
@@ -14,6 +15,7 @@ import pytest
 from hybrid_force_control import sweep
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import stop_processes
+from hybrid_force_control.lanes import dispatch
 
 ROOT = Path(__file__).resolve().parents[1]
 HFC = str(Path(sys.executable).parent / "hfc")
@@ -64,6 +66,8 @@ def test_local_sweep_writes_table_csv_and_plots(tmp_path):
     assert "| controller | runs | converged |" in proc.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["meta"]["runs"] == 6 and summary["meta"]["scheduler"].startswith("local, ")
+    assert summary["meta"]["numpy"] == [dispatch()]  # the workers' numpy, which rounds the batch's elementary functions
+    assert "hfc: note" not in proc.stderr
     for png in ("boxplots.png", "final_error_vs_factors.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "Converged share by wall stiffness" in (out / "summary.md").read_text()
@@ -93,9 +97,10 @@ def test_an_output_directory_it_cannot_write_is_refused_before_any_run():
     assert proc.returncode == 2 and proc.stderr.strip() == "hfc: cannot write the sweep's results in /proc/hfc_sweep: No such file or directory", proc.stderr
 
 
-@pytest.fixture
-def dask_cluster(tmp_path):
-    """A real Dask scheduler and one worker, separate processes on loopback; stopped afterwards."""
+@contextlib.contextmanager
+def dask_cluster_of(tmp_path, worker_env=None):
+    """A real Dask scheduler and one worker (its environment extended by worker_env), separate
+    processes on loopback; yields the scheduler's address, and stops both afterwards."""
     bin_dir = Path(sys.executable).parent
     scheduler_file = tmp_path / "scheduler.json"
     env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
@@ -109,10 +114,16 @@ def dask_cluster(tmp_path):
         address = json.loads(scheduler_file.read_text())["address"]
         assert re.match(r"tcp://127\.0\.0\.1:\d+", address)
         procs.append(subprocess.Popen([str(bin_dir / "dask"), "worker", address, "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
-                                       "--host", "127.0.0.1"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                                       "--host", "127.0.0.1"], env={**env, **(worker_env or {})}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         yield address
     finally:
         stop_processes(procs[::-1], signal.SIGTERM, timeout=20)  # the worker before the scheduler
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    with dask_cluster_of(tmp_path) as address:
+        yield address
 
 
 def test_dask_scheduler_gives_the_local_results(tmp_path, dask_cluster):
@@ -121,4 +132,21 @@ def test_dask_scheduler_gives_the_local_results(tmp_path, dask_cluster):
         proc = subprocess.run([HFC, "sweep", *SWEEP_ARGS, "--out", str(out), *extra], capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr
     assert read_rows(remote) == read_rows(local)
-    assert json.loads((remote / "summary.json").read_text())["meta"]["scheduler"] == dask_cluster
+    meta = json.loads((remote / "summary.json").read_text())["meta"]
+    assert meta["scheduler"] == dask_cluster and meta["numpy"] == [dispatch()]
+
+
+def test_a_worker_whose_numpy_rounds_otherwise_is_named(tmp_path):
+    """A worker whose numpy dispatches its elementary functions to other SIMD targets than this
+    machine's (here: with every optional target turned off, as on an older CPU) is recorded in
+    summary.json, and the sweep says that its runs may differ from a local sweep's."""
+    off = {"NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4 AVX512_ICL AVX512_SPR"}
+    worker = subprocess.run([sys.executable, "-c", "from hybrid_force_control.lanes import dispatch; print(dispatch())"],
+                            env={**os.environ, **off}, capture_output=True, text=True, check=True).stdout.strip()
+    assert worker != dispatch(), "this CPU has no optional SIMD target to turn off"
+    with dask_cluster_of(tmp_path, off) as address:
+        proc = subprocess.run([HFC, "sweep", *SWEEP_ARGS, "--out", str(tmp_path / "dask"), "--scheduler", address],
+                              capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "dask" / "summary.json").read_text())["meta"]["numpy"] == [worker]
+    assert f"hfc: note: the workers' numpy ({worker}) is not this machine's ({dispatch()})" in proc.stderr
