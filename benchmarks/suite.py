@@ -195,30 +195,34 @@ def watch(argv: list[str], name_of, pacer: str) -> tuple[str, dict[str, int], di
     Returns (stdout, peak RSS in kB, CPU seconds per wall second at the steady state) per name;
     the steady state is from 50 % to 85 % of the samples taken while the process `pacer` (the
     sim, which steps the run) was alive, so that start-up (imports, discovery) and what comes
-    after the run do not count.
+    after the run do not count. A run that fails raises RuntimeError with the end of its stderr
+    (kept in a file while it runs: a pipe that nobody reads until the end could fill and stall it).
     """
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     peak: dict[str, int] = {}
     samples: list[tuple[float, dict[str, float]]] = []
-    while proc.poll() is None:
-        cpu: dict[str, float] = {}
-        for pid in os.listdir("/proc"):
-            if not pid.isdigit():
-                continue
-            try:
-                name = name_of(Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0"))
-                if name is None:
+    with tempfile.TemporaryFile(mode="w+") as err:
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err, text=True)
+        while proc.poll() is None:
+            cpu: dict[str, float] = {}
+            for pid in os.listdir("/proc"):
+                if not pid.isdigit():
                     continue
-                status = Path(f"/proc/{pid}/status").read_text()
-                cpu[name] = cpu_s(int(pid))
-            except OSError:
-                continue
-            peak[name] = max(peak.get(name, 0), int(re.search(r"VmRSS:\s+(\d+)", status)[1]) if "VmRSS" in status else 0)
-        samples.append((time.monotonic(), cpu))
-        time.sleep(0.2)
-    stdout = proc.stdout.read()
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(argv[:3])} failed")
+                try:
+                    name = name_of(Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0"))
+                    if name is None:
+                        continue
+                    status = Path(f"/proc/{pid}/status").read_text()
+                    cpu[name] = cpu_s(int(pid))
+                except OSError:
+                    continue
+                peak[name] = max(peak.get(name, 0), int(re.search(r"VmRSS:\s+(\d+)", status)[1]) if "VmRSS" in status else 0)
+            samples.append((time.monotonic(), cpu))
+            time.sleep(0.2)
+        stdout = proc.stdout.read()
+        if proc.returncode != 0:
+            err.seek(0)
+            tail = " | ".join(err.read().strip().splitlines()[-5:])
+            raise RuntimeError(f"{' '.join(argv)} exited with {proc.returncode}: {tail}")
     live = [sample for sample in samples if pacer in sample[1]]
     if len(live) < 2:
         return stdout, peak, {}

@@ -70,8 +70,10 @@ def dispatch() -> str:
     the wheel supports. The targets round differently in the last bits, so a batch lane's
     numbers, and with them a sweep's borderline runs, can differ between two CPUs (README "Monte
     Carlo robustness sweep")."""
-    from numpy.lib.introspect import opt_func_info
-
+    try:
+        from numpy.lib.introspect import opt_func_info
+    except ImportError:  # an older numpy (setup.py allows 1.26) has no public way to name them
+        return f"numpy {np.__version__} (its loops not named: no numpy.lib.introspect.opt_func_info)"
     names = sorted({getattr(VECTOR, name).__name__ for name in INEXACT})
     info = opt_func_info(func_name="^(" + "|".join(names) + ")$", signature="float64")
     by_target: dict[str, list[str]] = {}
