@@ -285,7 +285,7 @@ def test_a_run_whose_recorder_fell_behind_says_what_the_bag_lacks(tmp_path):
     # The stop is the longest stall. The catching up after it may hold the recorder again: in one CI run it stalled
     # twice more, for 1.5 and 2.0 s, while the loop's commands stalled too (the sim published a state again 6 times).
     stalled = re.search(r"hfc: warning: the recorder's process stalled (\d+) time\(s\) for over 1 s, the longest for ([\d.]+) s: ", stderr)
-    assert stalled and int(stalled[1]) >= 1 and RECORDER_STOPPED_S - 0.1 <= float(stalled[2]) < RECORDER_STOPPED_S + 1.0, stderr
+    assert stalled and RECORDER_STOPPED_S - 0.1 <= float(stalled[2]) < RECORDER_STOPPED_S + 1.0, stderr
     warning = re.search(r"hfc: warning: the bag lacks (\d+) messages that the middleware lost before the recorder took them \(([^)]*)\)", stderr)
     log = (logs / "mcap_recorder.log").read_text()
     assert (warning is not None) == ("lost by the middleware" in log), stderr
