@@ -323,8 +323,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t0
     meta = {"configs": list(args.configs), "runs": args.runs, "seed": args.seed, "ranges": dataclasses.asdict(ranges),
             "scheduler": args.scheduler or f"local, {workers} processes", "chunk": chunk, "wall_s": wall, "numpy": numpy_dispatch}
-    if numpy_dispatch != [dispatch()]:
-        print(f"hfc: note: the workers' numpy ({' | '.join(numpy_dispatch)}) is not this machine's ({dispatch()}): "
+    local = dispatch()
+    if numpy_dispatch != [local]:
+        print(f"hfc: note: the workers' numpy ({' | '.join(numpy_dispatch)}) is not this machine's ({local}): "
               "its elementary functions round differently, so these runs may differ from a local sweep's in the last bits, "
               "and a borderline run's convergence with them", file=sys.stderr)
     files = write_outputs(results, out, meta)
