@@ -63,6 +63,17 @@ VECTOR = Ops(
 INEXACT = ("sin", "cos", "tanh", "exp", "acos", "atan2", "hypot")
 
 
+def inexact_loops() -> dict[str, dict]:
+    """numpy's float64 loops of VECTOR's inexact functions on this CPU, by ufunc name, as
+    numpy.lib.introspect.opt_func_info gives them ({types: {"current": target, "available":
+    targets}}; a ufunc without dispatched loops is absent). ImportError on a numpy without it."""
+    from numpy.lib.introspect import opt_func_info
+
+    names = sorted({getattr(VECTOR, name).__name__ for name in INEXACT})
+    info = opt_func_info(func_name="^(" + "|".join(names) + ")$", signature="float64")
+    return {name: {types: loop for types, loop in info.get(name, {}).items() if set(types) == {"d"}} for name in names}
+
+
 def dispatch() -> str:
     """numpy's version and the SIMD target its runtime dispatch runs each of VECTOR's inexact
     functions on, for float64 on this CPU, e.g. "numpy 2.4.6 (arccos, ..., tanh on X86_V4;
@@ -71,14 +82,12 @@ def dispatch() -> str:
     numbers, and with them a sweep's borderline runs, can differ between two CPUs (README "Monte
     Carlo robustness sweep")."""
     try:
-        from numpy.lib.introspect import opt_func_info
+        loops = inexact_loops()
     except ImportError:  # an older numpy (setup.py allows 1.26) has no public way to name them
         return f"numpy {np.__version__} (its loops not named: no numpy.lib.introspect.opt_func_info)"
-    names = sorted({getattr(VECTOR, name).__name__ for name in INEXACT})
-    info = opt_func_info(func_name="^(" + "|".join(names) + ")$", signature="float64")
     by_target: dict[str, list[str]] = {}
-    for name in names:
-        target = next((loop["current"] for types, loop in info.get(name, {}).items() if set(types) == {"d"}), "baseline")
+    for name, types in loops.items():
+        target = next((loop["current"] for loop in types.values()), "baseline")
         by_target.setdefault("baseline" if target.startswith("baseline") else target, []).append(name)
     return f"numpy {np.__version__} (" + "; ".join(f"{', '.join(fs)} on {target}" for target, fs in by_target.items()) + ")"
 

@@ -12,10 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from hybrid_force_control import sweep
+from hybrid_force_control import lanes, sweep
 from hybrid_force_control.config import load_scenario
 from hybrid_force_control.graph import stop_processes
-from hybrid_force_control.lanes import dispatch
 
 ROOT = Path(__file__).resolve().parents[1]
 HFC = str(Path(sys.executable).parent / "hfc")
@@ -66,7 +65,7 @@ def test_local_sweep_writes_table_csv_and_plots(tmp_path):
     assert "| controller | runs | converged |" in proc.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["meta"]["runs"] == 6 and summary["meta"]["scheduler"].startswith("local, ")
-    assert summary["meta"]["numpy"] == [dispatch()]  # the workers' numpy, which rounds the batch's elementary functions
+    assert summary["meta"]["numpy"] == [lanes.dispatch()]  # the workers' numpy, which rounds the batch's elementary functions
     assert "hfc: note" not in proc.stderr
     for png in ("boxplots.png", "final_error_vs_factors.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -133,20 +132,22 @@ def test_dask_scheduler_gives_the_local_results(tmp_path, dask_cluster):
         assert proc.returncode == 0, proc.stderr
     assert read_rows(remote) == read_rows(local)
     meta = json.loads((remote / "summary.json").read_text())["meta"]
-    assert meta["scheduler"] == dask_cluster and meta["numpy"] == [dispatch()]
+    assert meta["scheduler"] == dask_cluster and meta["numpy"] == [lanes.dispatch()]
 
 
 def test_a_worker_whose_numpy_rounds_otherwise_is_named(tmp_path):
     """A worker whose numpy dispatches its elementary functions to other SIMD targets than this
     machine's (here: with every optional target turned off, as on an older CPU) is recorded in
     summary.json, and the sweep says that its runs may differ from a local sweep's."""
-    off = {"NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4 AVX512_ICL AVX512_SPR"}
+    loops = [loop for types in lanes.inexact_loops().values() for loop in types.values()]
+    targets = sorted({t for loop in loops for t in loop["available"].split() if not t.startswith("baseline")})  # numpy's own names
+    off = {"NPY_DISABLE_CPU_FEATURES": " ".join(targets)}
     worker = subprocess.run([sys.executable, "-c", "from hybrid_force_control.lanes import dispatch; print(dispatch())"],
                             env={**os.environ, **off}, capture_output=True, text=True, check=True).stdout.strip()
-    assert worker != dispatch(), "this CPU has no optional SIMD target to turn off"
+    assert worker != lanes.dispatch(), f"this CPU has no optional SIMD target to turn off (numpy's: {targets})"
     with dask_cluster_of(tmp_path, off) as address:
         proc = subprocess.run([HFC, "sweep", *SWEEP_ARGS, "--out", str(tmp_path / "dask"), "--scheduler", address],
                               capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert json.loads((tmp_path / "dask" / "summary.json").read_text())["meta"]["numpy"] == [worker]
-    assert f"hfc: note: the workers' numpy ({worker}) is not this machine's ({dispatch()})" in proc.stderr
+    assert f"hfc: note: the workers' numpy ({worker}) is not this machine's ({lanes.dispatch()})" in proc.stderr
